@@ -1,0 +1,30 @@
+# LQG position controller with friction compensation (ROS 2 parameter file, node controller).
+# Read by the controller node and by emps_evaluate. SI units; torques on the screw (N m).
+controller:
+  ros__parameters:
+    sample_period: 0.001            # s, controller sample period (the design also works at 0.0005)
+    compensation: injected          # none | linear | injected | feedforward | switched
+    disturbance_bandwidth_scale: 1.0  # multiplies the disturbance mode's continuous-time pole
+                                      # (1.0 nominal, 0.5 = the paper's reduced case, figs. 17-18)
+    design_model_file: ""           # plant parameter file of the design model; "" = config/plant.yaml
+    lqr:                            # Bryson's rule: weight = 1 / tolerance^2 of each quantity
+      position_tolerance: 5.0e-6    # m, carriage position error
+      twist_tolerance: 0.05         # rad, coupling twist (loose: a stiff twist gain inflates K_d)
+      motor_velocity_tolerance: 5.0   # rad/s
+      screw_velocity_tolerance: 5.0   # rad/s
+      torque_tolerance: 0.5         # N m, motor torque
+      control_tolerance: 10.0       # V, servo voltage (the amplifier range)
+    lqe:                            # Kalman filter noise model (standard deviations per sample)
+      motor_torque_noise: 2.0e-3    # N m, current-loop torque ripple
+      load_torque_noise: 2.0e-3     # N m, unmodelled load torque
+      disturbance_noise: 2.0        # N m/s, rate of change of the friction disturbance
+      tacho_noise: 0.05             # rad/s, tacho ripple and noise
+      encoder_noise: 3.6e-7         # m, encoder quantisation: 1.25 um / sqrt(12)
+    friction_model:                 # nonlinear friction model (section 3.2)
+      ms_pos_init: 0.043            # N m, initial M_S+ (> 0)
+      ms_neg_init: -0.046           # N m, initial M_S- (< 0)
+      deadband_counts: 1            # |position error| <= 1 count gives M_frs = 0 at standstill
+      adaptation_window: 0.02       # m/s, |reference velocity| below which adaptation may run
+      adaptation_time_constant: 0.005  # s, lag filter that averages x_ed during deceleration
+      enable: true                  # friction model input `enable`
+      adapt: false                  # friction model input `adapt`

@@ -1,0 +1,69 @@
+"""Load the ROS 2 parameter files, so nodes and offline tools share one source of truth."""
+
+from __future__ import annotations
+
+import os
+import pathlib
+
+import yaml
+
+PACKAGE = "emps_control"
+_SOURCE_CONFIG = pathlib.Path(__file__).resolve().parent.parent / "config"
+
+
+def config_dir() -> pathlib.Path:
+    """Return the config folder: the source tree's when run from it, else the installed share."""
+    if _SOURCE_CONFIG.is_dir():
+        return _SOURCE_CONFIG
+    from ament_index_python.packages import get_package_share_directory
+
+    return pathlib.Path(get_package_share_directory(PACKAGE)) / "config"
+
+
+def config_file(name: str) -> pathlib.Path:
+    """Path of ``config/<name>.yaml``."""
+    return config_dir() / f"{name}.yaml"
+
+
+def _flatten(tree: dict, prefix: str = "") -> dict:
+    flat = {}
+    for key, value in tree.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict):
+            flat.update(_flatten(value, name + "."))
+        else:
+            flat[name] = value
+    return flat
+
+
+def load_params(path: str | os.PathLike, node_name: str) -> dict:
+    """Read the ``ros__parameters`` of ``node_name`` (or ``/**``) as a flat ``{'a.b': value}``.
+
+    Keys are matched the way rcl does for the simple cases we use: the node's name with or
+    without a leading slash, and the ``/**`` wildcard (whose values the node's own override).
+    """
+    with open(path, encoding="utf-8") as handle:
+        document = yaml.safe_load(handle) or {}
+    if not isinstance(document, dict):
+        raise ValueError(f"{path}: not a ROS 2 parameter file (top level must be a mapping)")
+    params: dict = {}
+    for key in ("/**", node_name, "/" + node_name.lstrip("/")):
+        section = document.get(key)
+        if section is None:
+            continue
+        if not isinstance(section, dict) or "ros__parameters" not in section:
+            raise ValueError(f"{path}: section '{key}' has no 'ros__parameters'")
+        params.update(_flatten(section["ros__parameters"] or {}))
+    return params
+
+
+def load_config(name: str, node_name: str, overrides=()) -> dict:
+    """Parameters of ``config/<name>.yaml`` for ``node_name``, updated by each override file."""
+    params = load_params(config_file(name), node_name)
+    for path in overrides or ():
+        extra = load_params(path, node_name)
+        unknown = sorted(set(extra) - set(params))
+        if unknown:
+            raise ValueError(f"{path}: unknown parameter(s) for {node_name}: {', '.join(unknown)}")
+        params.update(extra)
+    return params

@@ -1,0 +1,103 @@
+"""The LQG position controller with pluggable friction compensation: one sample at a time."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from . import compensation as comp
+from .design import Design
+from .friction_model import FrictionModel
+from .observer import Observer
+from .reference import ReferenceSample
+
+
+@dataclasses.dataclass(frozen=True)
+class ControllerOutput:
+    """Everything one sample of the controller produced."""
+
+    u_servo: float          # V, applied to the plant (after saturation)
+    u_observer: float       # V, what the observer was told the plant got
+    x_ed: float             # N m, linear disturbance estimate
+    m_frs: float            # N m, friction model output
+    position_error: float   # m, reference minus measured carriage position
+    structure: str          # the basic strategy active this sample
+
+
+class Controller:
+    """State feedback + reference feedforward + observer + friction compensation (fig. 3)."""
+
+    def __init__(self, design: Design, friction_model: FrictionModel, compensation: str = "linear"):
+        self.design = design
+        self.friction_model = friction_model
+        self.observer = Observer(design)
+        self._strategy = comp.create(compensation)
+        self._pending = None
+        self._structure = None
+        self._m_frs = 0.0
+        self.last = None
+        self.reset()
+
+    @property
+    def compensation(self) -> str:
+        """Name of the chosen compensation strategy."""
+        return (self._pending or self._strategy).name
+
+    def set_compensation(self, name: str) -> None:
+        """Switch strategy from the next sample on; the switch is bumpless (see compensation)."""
+        self._pending = comp.create(name)
+
+    def reset(self, keep_adapted: bool = True) -> None:
+        """Observer to rest, friction model filter cleared (adapted ``M_S+-`` kept by default)."""
+        self.observer.reset()
+        self.friction_model.reset(keep_adapted=keep_adapted)
+        self._structure = None
+        self._m_frs = 0.0
+        self.last = None
+
+    def step(self, motor_velocity: float | None, carriage_position: float | None,
+             ref: ReferenceSample) -> ControllerOutput:
+        """Compute the control signal for this sample; a None measurement skips the correction."""
+        d = self.design
+        if self._pending is not None:
+            self._strategy, self._pending = self._pending, None
+        if motor_velocity is not None and carriage_position is not None:
+            self.observer.correct(np.array([motor_velocity, carriage_position]))
+            position_error = ref.position - carriage_position
+        else:
+            position_error = ref.position - d.model.gear_ratio * self.observer.x[3]
+        moving = ref.velocity != 0.0 or ref.acceleration != 0.0
+        structure = self._strategy.select(moving)
+        fm = self.friction_model
+        m_frs = fm.evaluate(ref.velocity, position_error) if structure.uses_friction_model else 0.0
+        self._transfer(structure, m_frs)
+        self._m_frs = m_frs
+        x_ed = self.observer.disturbance
+        if structure.uses_friction_model:
+            fm.adapt_step(ref.velocity, x_ed)
+        y_r = np.array([ref.position, ref.velocity, ref.acceleration, ref.jerk])
+        u_feedback = float(d.K_r @ y_r - d.K_p @ self.observer.plant_state)
+        law = structure.law(x_ed, m_frs, float(d.K_d), d.amp_gain)
+        u_ctrl = u_feedback + law.u_disturbance
+        u_servo = min(max(u_ctrl + law.u_feedforward, -d.saturation), d.saturation)
+        u_observer = u_servo - law.u_feedforward
+        self.observer.predict(u_observer, law.f_d)
+        self.last = ControllerOutput(u_servo, u_observer, x_ed, m_frs, position_error,
+                                     structure.name)
+        return self.last
+
+    def _transfer(self, structure: comp.Compensation, m_frs: float) -> None:
+        """Convert the observer state when the active structure changes (bumpless switch)."""
+        previous, self._structure = self._structure, structure
+        self.observer.augmented = structure.augmented
+        if previous is None or previous is structure or previous.name == structure.name:
+            return
+        if not structure.augmented:
+            self.observer.x[5] = 0.0
+            return
+        n_d = self.design.N_d
+        # Leaving `none`, the (zero) disturbance state is taken as canonical. The old
+        # representation refers to the friction model output of the previous sample.
+        old = self._m_frs * previous.offset(n_d) if previous.augmented else np.zeros(6)
+        self.observer.x = self.observer.x + old - m_frs * structure.offset(n_d)

@@ -1,0 +1,126 @@
+"""Nonlinear friction model of section 3.2, with the adaptation of the break-away torques."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+
+class FrictionModelError(ValueError):
+    """A friction model parameter is invalid."""
+
+
+@dataclasses.dataclass(frozen=True)
+class FrictionModelParams:
+    """Initial break-away torques and adaptation settings (config/controller.yaml)."""
+
+    ms_pos_init: float           # N m, > 0
+    ms_neg_init: float           # N m, < 0
+    deadband_counts: int         # |position error| <= this many counts gives zero output
+    adaptation_window: float     # m/s, |reference velocity| below which adaptation may run
+    adaptation_time_constant: float   # s, first-order lag that averages x_ed
+    enable: bool
+    adapt: bool
+
+    @classmethod
+    def from_dict(cls, flat: dict) -> "FrictionModelParams":
+        """Read the ``friction_model.*`` parameters, validating each."""
+        def get(name):
+            key = f"friction_model.{name}"
+            if key not in flat:
+                raise FrictionModelError(f"controller parameter '{key}' is missing")
+            return flat[key]
+        values = {name: get(name) for name in (
+            "ms_pos_init", "ms_neg_init", "deadband_counts", "adaptation_window",
+            "adaptation_time_constant", "enable", "adapt")}
+        for name in ("ms_pos_init", "ms_neg_init", "adaptation_window", "adaptation_time_constant"):
+            v = values[name]
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise FrictionModelError(f"friction_model.{name} = {v!r}: must be a finite number")
+            values[name] = float(v)
+        if values["ms_pos_init"] < 0:
+            raise FrictionModelError("friction_model.ms_pos_init must be >= 0 (M_S+)")
+        if values["ms_neg_init"] > 0:
+            raise FrictionModelError("friction_model.ms_neg_init must be <= 0 (M_S- is negative)")
+        for name in ("adaptation_window", "adaptation_time_constant"):
+            if values[name] <= 0:
+                raise FrictionModelError(f"friction_model.{name} must be > 0")
+        if not isinstance(values["deadband_counts"], int) or values["deadband_counts"] < 0:
+            raise FrictionModelError("friction_model.deadband_counts must be an integer >= 0")
+        for name in ("enable", "adapt"):
+            if not isinstance(values[name], bool):
+                raise FrictionModelError(f"friction_model.{name} must be a bool")
+        return cls(**values)
+
+
+class FrictionModel:
+    """Output ``M_frs`` from the reference velocity and position error; adapts ``M_S+-``.
+
+    The output is ``M_S+`` / ``M_S-`` for a positive / negative reference velocity. At zero
+    reference velocity the sign of the position error decides, and an error of at most
+    ``deadband_counts`` encoder counts gives zero. Adaptation runs only while the reference
+    velocity is inside the window and its magnitude decreases: a first-order lag averages
+    ``x_ed``; when the reference velocity reaches zero (or changes sign) the filter output is
+    added to the break-away torque of the preceding direction and the filter is reset.
+    ``enable`` false zeroes the output and stops adaptation; ``adapt`` switches adaptation.
+    """
+
+    def __init__(self, params: FrictionModelParams, sample_period: float, resolution: float):
+        self.params = params
+        self.resolution = resolution
+        self._alpha = 1.0 - math.exp(-sample_period / params.adaptation_time_constant)
+        self.enable = params.enable
+        self.adapt = params.adapt
+        self.reset()
+
+    def reset(self, keep_adapted: bool = False) -> None:
+        """Back to the initial break-away torques (unless kept) with the filter cleared."""
+        if not keep_adapted:
+            self.ms_pos = self.params.ms_pos_init
+            self.ms_neg = self.params.ms_neg_init
+        self.filter = 0.0
+        self._filtering = False
+        self._direction = 0
+        self._previous_speed = 0.0
+        self.output = 0.0
+        self.updates = 0
+
+    def error_counts(self, position_error: float) -> int:
+        """Position error in whole encoder counts (the measurement's own resolution)."""
+        return int(round(position_error / self.resolution))
+
+    def evaluate(self, reference_velocity: float, position_error: float) -> float:
+        """``M_frs`` for this sample (N m)."""
+        if not self.enable:
+            self.output = 0.0
+        elif reference_velocity > 0:
+            self.output = self.ms_pos
+        elif reference_velocity < 0:
+            self.output = self.ms_neg
+        else:
+            counts = self.error_counts(position_error)
+            band = self.params.deadband_counts
+            self.output = self.ms_pos if counts > band else self.ms_neg if counts < -band else 0.0
+        return self.output
+
+    def adapt_step(self, reference_velocity: float, x_ed: float) -> None:
+        """One sample of the adaptation procedure."""
+        speed = abs(reference_velocity)
+        direction = (reference_velocity > 0) - (reference_velocity < 0)
+        if self.enable and self.adapt:
+            if self._filtering and (direction == 0 or direction != self._direction):
+                if self._direction > 0:
+                    self.ms_pos = max(0.0, self.ms_pos + self.filter)
+                else:
+                    self.ms_neg = min(0.0, self.ms_neg + self.filter)
+                self.updates += 1
+                self.filter = 0.0
+                self._filtering = False
+            elif 0 < speed < self.params.adaptation_window and speed < self._previous_speed:
+                self._filtering = True
+                self._direction = direction
+                self.filter += self._alpha * (x_ed - self.filter)
+        else:
+            self.filter = 0.0
+            self._filtering = False
+        self._previous_speed = speed

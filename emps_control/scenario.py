@@ -1,0 +1,139 @@
+"""Offline closed loop of plant, reference and controller: the scenarios of the paper.
+
+The same sample order is used by the ROS graph in lockstep: at sample k the plant's
+measurement and the reference of time k*Ts go to the controller, whose command is held over
+the next sample period.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from emps_plant_sim.params import PlantParams, load_plant_params
+from emps_plant_sim.simulator import PlantSimulator
+
+from .config import load_config, load_params
+from .controller import Controller
+from .design import DesignSettings, design
+from .friction_model import FrictionModel, FrictionModelParams
+from .metrics import compute_metrics
+from .reference import Profile, build_profile
+
+SCENARIOS = ("unidirectional", "reversal", "disturbance")
+DISTURBANCE_FORCE = 150.0   # N, load force step of the paper's disturbance test
+DISTURBANCE_TIME = 0.01     # s
+
+
+@dataclasses.dataclass
+class Setup:
+    """Everything a closed-loop run is made of, loaded from config/*.yaml plus overrides."""
+
+    plant: PlantParams            # the simulated plant
+    model: PlantParams            # the controller's design model
+    controller: dict              # flat controller parameters
+    reference: dict               # flat reference parameters
+
+    @classmethod
+    def load(cls, overrides=(), plant_overrides=()) -> "Setup":
+        """Defaults with parameter files that may hold plant_sim, controller and
+        reference_generator sections; ``plant_overrides`` change the plant only.
+        """
+        controller = load_config("controller", "controller", overrides)
+        model_file = controller.get("design_model_file") or None
+        model_overrides = list(overrides) + ([model_file] if model_file else [])
+        return cls(
+            plant=load_plant_params(list(overrides) + list(plant_overrides)),
+            model=load_plant_params(model_overrides),
+            controller=controller,
+            reference=load_config("reference", "reference_generator", overrides))
+
+    def build_controller(self, compensation: str | None = None, scale: float | None = None,
+                         sample_period: float | None = None) -> Controller:
+        """Design a controller for this setup (optionally another mode, scale or period)."""
+        flat = dict(self.controller)
+        if scale is not None:
+            flat["disturbance_bandwidth_scale"] = scale
+        if sample_period is not None:
+            flat["sample_period"] = sample_period
+        d = design(self.model, DesignSettings.from_dict(flat))
+        fm = FrictionModel(FrictionModelParams.from_dict(flat), d.sample_period,
+                           self.model.encoder_resolution)
+        return Controller(d, fm, compensation or flat["compensation"])
+
+    def profile(self, scenario: str, sample_period: float | None = None) -> Profile:
+        """Reference profile of a scenario."""
+        flat = dict(self.reference)
+        if sample_period is not None:
+            flat["sample_period"] = sample_period
+        name = "standstill" if scenario == "disturbance" else scenario
+        return build_profile(name, flat)
+
+
+def load_force_of(scenario: str):
+    """Load force F_l(t) of a scenario (N)."""
+    if scenario == "disturbance":
+        return lambda t: DISTURBANCE_FORCE if t >= DISTURBANCE_TIME - 1e-12 else 0.0
+    return lambda t: 0.0
+
+
+def run(plant: PlantParams, controller: Controller, profile: Profile, load_force=None,
+        duration: float | None = None, drop=None) -> dict:
+    """Simulate the closed loop; returns per-sample arrays (SI units).
+
+    ``drop(k)`` returning True loses the measurement of sample k (prediction-only step).
+    """
+    ts = controller.design.sample_period
+    if abs(plant.sample_period - ts) > 1e-15:
+        plant = plant.replace(sample_period=ts, internal_step=ts / plant.internal_steps)
+    sim = PlantSimulator(plant)
+    load_force = load_force or (lambda t: 0.0)
+    n = int(round((profile.duration if duration is None else duration) / ts)) + 1
+    keys = ("time", "ref_position", "ref_velocity", "position", "measured_position",
+            "motor_velocity", "u_servo", "x_ed", "m_frs", "friction_torque", "ms_pos", "ms_neg",
+            "load_force")
+    out = {k: np.empty(n) for k in keys}
+    fm = controller.friction_model
+    for k in range(n):
+        t = k * ts
+        sim.load_force = load_force(t)
+        meas = sim.measure()
+        ref = profile.sample(t)
+        if drop is not None and drop(k):
+            result = controller.step(None, None, ref)
+        else:
+            result = controller.step(meas.motor_velocity, meas.carriage_position, ref)
+        truth = sim.truth()
+        row = (t, ref.position, ref.velocity, truth.carriage_position, meas.carriage_position,
+               truth.motor_velocity, result.u_servo, result.x_ed, result.m_frs,
+               truth.friction_torque, fm.ms_pos, fm.ms_neg, sim.load_force)
+        for key, value in zip(keys, row):
+            out[key][k] = value
+        sim.step(result.u_servo)
+    out["error"] = out["ref_position"] - out["measured_position"]
+    return out
+
+
+def scenario_window(scenario: str, profile: Profile) -> tuple[float, float | None]:
+    """Event time and window end of a scenario's metrics (see README, 'Metrics')."""
+    if scenario == "unidirectional":
+        return profile.events["start"], None
+    if scenario == "reversal":
+        return profile.events["reversal"], profile.events["decel_start"]
+    return DISTURBANCE_TIME, None
+
+
+def metrics(scenario: str, profile: Profile, data: dict, resolution: float) -> dict:
+    """Metrics of a run over its scenario's window."""
+    event, end = scenario_window(scenario, profile)
+    settle_from = profile.events["end"] if scenario == "unidirectional" else event
+    result = compute_metrics(data["time"], data["error"], data["u_servo"], event, end,
+                             resolution, settle_end=end)
+    settle = compute_metrics(data["time"], data["error"], data["u_servo"], settle_from, end,
+                             resolution, settle_end=end)
+    result["settle_time_ms"] = settle["settle_time_ms"]
+    return result
+
+
+__all__ = ["SCENARIOS", "Setup", "run", "metrics", "load_force_of", "load_params"]

@@ -1,0 +1,1 @@
+"""Simulator of the electromechanical positioning system (EMPS), importable without ROS."""

@@ -1,0 +1,186 @@
+"""Plant parameters of the EMPS drive, validated once so the physics can trust them."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+# Parameter name in config/plant.yaml -> dataclass field, for everything the physics uses.
+_FIELDS = {
+    "sample_period": "sample_period",
+    "internal_step": "internal_step",
+    "seed": "seed",
+    "amplifier.gain": "amp_gain",
+    "amplifier.saturation": "saturation",
+    "amplifier.current_loop_time_constant": "current_time_constant",
+    "motor.inertia": "motor_inertia",
+    "coupling.stiffness": "stiffness",
+    "coupling.damping": "damping",
+    "screw.inertia": "screw_inertia",
+    "screw.lead": "lead",
+    "carriage.mass": "carriage_mass",
+    "friction.coulomb_pos": "coulomb_pos",
+    "friction.coulomb_neg": "coulomb_neg",
+    "friction.breakaway_pos": "breakaway_pos",
+    "friction.breakaway_neg": "breakaway_neg",
+    "friction.viscous": "viscous",
+    "friction.stribeck_velocity": "stribeck_velocity",
+    "friction_wheel.engaged": "wheel_engaged",
+    "friction_wheel.coulomb": "wheel_coulomb",
+    "friction_wheel.breakaway": "wheel_breakaway",
+    "friction_wheel.viscous": "wheel_viscous",
+    "tacho.gain": "tacho_gain",
+    "tacho.noise_std": "tacho_noise_std",
+    "tacho.offset": "tacho_offset",
+    "encoder.resolution": "encoder_resolution",
+}
+PARAMETER_NAMES = tuple(_FIELDS)
+_POSITIVE = (
+    "sample_period", "internal_step", "amplifier.gain", "amplifier.saturation",
+    "amplifier.current_loop_time_constant", "motor.inertia", "coupling.stiffness",
+    "screw.inertia", "screw.lead", "carriage.mass", "tacho.gain", "encoder.resolution",
+)
+_NON_NEGATIVE = (
+    "coupling.damping", "friction.coulomb_pos", "friction.coulomb_neg", "friction.breakaway_pos",
+    "friction.breakaway_neg", "friction.viscous", "friction.stribeck_velocity",
+    "friction_wheel.coulomb", "friction_wheel.breakaway", "friction_wheel.viscous",
+    "tacho.noise_std",
+)
+
+
+class PlantParamError(ValueError):
+    """A plant parameter breaks a rule; the message names the parameter and the rule."""
+
+    def __init__(self, name: str, rule: str, value=None):
+        self.name = name
+        self.rule = rule
+        super().__init__(f"plant parameter '{name}' = {value!r}: {rule}")
+
+
+@dataclasses.dataclass(frozen=True)
+class PlantParams:
+    """Physical parameters of the drive (SI units, see config/plant.yaml for their meaning)."""
+
+    sample_period: float
+    internal_step: float
+    seed: int
+    amp_gain: float
+    saturation: float
+    current_time_constant: float
+    motor_inertia: float
+    stiffness: float
+    damping: float
+    screw_inertia: float
+    lead: float
+    carriage_mass: float
+    coulomb_pos: float
+    coulomb_neg: float
+    breakaway_pos: float
+    breakaway_neg: float
+    viscous: float
+    stribeck_velocity: float
+    wheel_engaged: bool
+    wheel_coulomb: float
+    wheel_breakaway: float
+    wheel_viscous: float
+    tacho_gain: float
+    tacho_noise_std: float
+    tacho_offset: float
+    encoder_resolution: float
+
+    @classmethod
+    def from_dict(cls, flat: dict) -> "PlantParams":
+        """Build from a flat ``{'friction.viscous': ...}`` dict and validate every rule."""
+        values = {}
+        for name, field in _FIELDS.items():
+            if name not in flat:
+                raise PlantParamError(name, "is missing")
+            values[field] = flat[name]
+        for name in _FIELDS:
+            value = flat[name]
+            if name in ("friction_wheel.engaged",):
+                if not isinstance(value, bool):
+                    raise PlantParamError(name, "must be a bool", value)
+                continue
+            if name == "seed":
+                if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                    raise PlantParamError(name, "must be a non-negative integer", value)
+                continue
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise PlantParamError(name, "must be a number", value)
+            if not math.isfinite(value):
+                raise PlantParamError(name, "must be finite (not NaN or Inf)", value)
+            if name in _POSITIVE and value <= 0:
+                raise PlantParamError(name, "must be > 0", value)
+            if name in _NON_NEGATIVE and value < 0:
+                raise PlantParamError(name, "must be >= 0", value)
+            values[_FIELDS[name]] = float(value)
+        params = cls(**values)
+        params._check_relations(flat)
+        return params
+
+    def _check_relations(self, flat: dict) -> None:
+        steps = self.sample_period / self.internal_step
+        if abs(steps - round(steps)) > 1e-9 * steps or round(steps) < 1:
+            raise PlantParamError(
+                "internal_step", f"must divide sample_period = {self.sample_period} s into a "
+                "whole number of steps", flat["internal_step"])
+        for side in ("pos", "neg"):
+            if getattr(self, f"breakaway_{side}") < getattr(self, f"coulomb_{side}"):
+                raise PlantParamError(
+                    f"friction.breakaway_{side}", f"must be >= friction.coulomb_{side} = "
+                    f"{getattr(self, f'coulomb_{side}')} N m (static friction below the Coulomb "
+                    "level is not physical)", flat[f"friction.breakaway_{side}"])
+
+    def to_dict(self) -> dict:
+        """Flat parameter dict, the inverse of :meth:`from_dict`."""
+        return {name: getattr(self, field) for name, field in _FIELDS.items()}
+
+    def replace(self, **changes) -> "PlantParams":
+        """Copy with flat-named changes (``{'coupling.stiffness': 4.0}``), validated again."""
+        flat = self.to_dict()
+        unknown = set(changes) - set(flat)
+        if unknown:
+            raise PlantParamError(sorted(unknown)[0], "is not a plant parameter")
+        flat.update(changes)
+        return PlantParams.from_dict(flat)
+
+    # Derived quantities -------------------------------------------------------------------
+    @property
+    def internal_steps(self) -> int:
+        """Internal steps per sample period."""
+        return int(round(self.sample_period / self.internal_step))
+
+    @property
+    def gear_ratio(self) -> float:
+        """Ball-screw ratio ``i`` = lead / 2 pi in m/rad."""
+        return self.lead / (2.0 * math.pi)
+
+    @property
+    def load_inertia(self) -> float:
+        """Screw inertia plus the carriage mass reflected through the screw (kg m^2)."""
+        return self.screw_inertia + self.carriage_mass * self.gear_ratio**2
+
+    @property
+    def max_motor_torque(self) -> float:
+        """Motor torque at full amplifier range (N m)."""
+        return self.amp_gain * self.saturation
+
+    def friction_levels(self) -> dict:
+        """Effective friction levels with the friction wheel applied (N m, N m s/rad)."""
+        wheel = self.wheel_engaged
+        return {
+            "coulomb_pos": self.coulomb_pos + (self.wheel_coulomb if wheel else 0.0),
+            "coulomb_neg": self.coulomb_neg + (self.wheel_coulomb if wheel else 0.0),
+            "breakaway_pos": self.breakaway_pos + (self.wheel_breakaway if wheel else 0.0),
+            "breakaway_neg": self.breakaway_neg + (self.wheel_breakaway if wheel else 0.0),
+            "viscous": self.viscous + (self.wheel_viscous if wheel else 0.0),
+        }
+
+
+def load_plant_params(overrides=()) -> PlantParams:
+    """Plant parameters from config/plant.yaml, updated by override parameter files."""
+    from emps_control.config import load_config
+
+    flat = load_config("plant", "plant_sim", overrides)
+    return PlantParams.from_dict({k: v for k, v in flat.items() if k in _FIELDS})

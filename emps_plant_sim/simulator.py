@@ -1,0 +1,246 @@
+"""EMPS plant simulator: exact linear steps between friction events located by root finding.
+
+Between stick/slip transitions the plant is linear with constant inputs (zero-order-held
+servo voltage, constant Coulomb torque and load force), so each internal step is the exact
+matrix-exponential solution. A transition (screw velocity crossing zero, or the net torque on
+a sticking screw reaching a break-away torque) is located inside its internal step with
+Brent's method on the exact solution, so the result converges as the internal step shrinks.
+While the screw sticks its rows of the state equation are zero: it stays exactly at rest.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import scipy.linalg
+import scipy.optimize
+
+from .friction import Friction
+from .model import mechanics_matrices
+from .params import PlantParams
+
+STICK, SLIP = 0, 1
+_ROOT_XTOL = 1e-13  # s, event time accuracy
+
+
+@dataclasses.dataclass(frozen=True)
+class Measurement:
+    """What the sensors give at a sample instant."""
+
+    motor_velocity: float      # rad/s, tacho voltage divided by the tacho gain
+    carriage_position: float   # m, encoder counts times resolution
+    encoder_counts: int
+    tacho_voltage: float       # V
+
+
+@dataclasses.dataclass(frozen=True)
+class Truth:
+    """The plant's true state at a sample instant (what no sensor gives the controller)."""
+
+    time: float
+    motor_angle: float
+    motor_velocity: float
+    screw_angle: float
+    screw_velocity: float
+    carriage_position: float
+    carriage_velocity: float
+    motor_torque: float
+    friction_torque: float
+    load_force: float
+    sticking: bool
+
+
+class _Mode:
+    """Exact discretisation of one friction mode (sliding or sticking)."""
+
+    def __init__(self, a: np.ndarray, b: np.ndarray, step: float, steps: int):
+        n, m = b.shape
+        self.augmented = np.zeros((n + m, n + m))
+        self.augmented[:n, :n] = a
+        self.augmented[:n, n:] = b
+        phi, gamma = self._discretise(step)
+        # Stacked powers: state after k+1 internal steps = sx[k] @ x + sv[k] @ inputs.
+        self.sx = np.empty((steps, n, n))
+        self.sv = np.empty((steps, n, m))
+        px, pv = phi.copy(), gamma.copy()
+        for k in range(steps):
+            self.sx[k], self.sv[k] = px, pv
+            px, pv = phi @ px, phi @ pv + gamma
+
+    def _discretise(self, duration: float):
+        n = self.sx.shape[1] if hasattr(self, "sx") else self.augmented.shape[0] - 2
+        full = scipy.linalg.expm(self.augmented * duration)
+        return full[:n, :n], full[:n, n:]
+
+    def propagate(self, x: np.ndarray, inputs: np.ndarray, duration: float) -> np.ndarray:
+        """Exact state after ``duration`` seconds with constant inputs."""
+        phi, gamma = self._discretise(duration)
+        return phi @ x + gamma @ inputs
+
+
+class PlantSimulator:
+    """The EMPS drive: amplifier, current loop, two-mass mechanics, friction, sensors."""
+
+    def __init__(self, params: PlantParams, seed: int | None = None):
+        self.params = params
+        self.friction = Friction.from_params(params)
+        self._seed = params.seed if seed is None else seed
+        self._h = params.internal_step
+        self._n = params.internal_steps
+        friction = self.friction
+        self._slip = _Mode(*mechanics_matrices(params, viscous=friction.viscous), self._h, self._n)
+        self._stick = _Mode(*mechanics_matrices(params, load_locked=True), self._h, self._n)
+        self._i = params.gear_ratio
+        self.reset()
+
+    # ------------------------------------------------------------------------- state
+    def reset(self) -> None:
+        """Carriage at rest at x = 0, sticking, no load force, noise generator re-seeded."""
+        self.x = np.zeros(5)
+        self.mode = STICK
+        self.direction = 0
+        self.samples = 0
+        self.load_force = 0.0
+        self.u_applied = 0.0
+        self._rng = np.random.default_rng(self._seed)
+        self._measurement = self._measure()
+
+    @property
+    def time(self) -> float:
+        """Simulated time in s (an integer number of samples, free of drift)."""
+        return self.samples * self.params.sample_period
+
+    def measure(self) -> Measurement:
+        """Sensor readings at the current sample instant (noise drawn once per sample)."""
+        return self._measurement
+
+    def truth(self) -> Truth:
+        """True state at the current sample instant."""
+        x, i = self.x, self._i
+        return Truth(
+            time=self.time, motor_angle=x[1], motor_velocity=x[2], screw_angle=x[3],
+            screw_velocity=x[4], carriage_position=i * x[3], carriage_velocity=i * x[4],
+            motor_torque=x[0], friction_torque=self.friction_torque(), load_force=self.load_force,
+            sticking=self.mode == STICK)
+
+    def friction_torque(self) -> float:
+        """Friction torque acting on the screw now (N m, signed, opposing motion)."""
+        if self.mode == STICK:
+            return self._net_torque(self.x)
+        return self.friction.sliding(self.x[4], self.direction)
+
+    # ------------------------------------------------------------------------- stepping
+    def step(self, u_servo: float) -> None:
+        """Advance one sample period with ``u_servo`` (V) held, clipped to the amplifier range."""
+        sat = self.params.saturation
+        u = min(max(float(u_servo), -sat), sat)
+        if not math.isfinite(u):
+            raise ValueError(f"u_servo must be finite, got {u_servo!r}")
+        self.u_applied = u
+        remaining = self._n
+        while remaining:
+            if self.mode == SLIP and self.friction.stribeck_active(self.x[4]):
+                self._internal_step(u)   # friction varies with velocity: one step at a time
+                remaining -= 1
+                continue
+            mode = self._current()
+            inputs = self._inputs(u)
+            states = mode.sx[:remaining] @ self.x + mode.sv[:remaining] @ inputs
+            hit = self._first_event(states)
+            if hit is None:
+                self.x = states[-1]
+                break
+            if hit:
+                self.x = states[hit - 1]
+            self._internal_step(u)
+            remaining -= hit + 1
+        self.samples += 1
+        self._measurement = self._measure()
+
+    def _current(self) -> _Mode:
+        return self._slip if self.mode == SLIP else self._stick
+
+    def _inputs(self, u: float) -> np.ndarray:
+        load = self.load_force * self._i
+        if self.mode == SLIP:
+            load += self.friction.static_part(self.direction, self.x[4])
+        return np.array([u, load])
+
+    def _net_torque(self, x: np.ndarray) -> float:
+        """Torque the coupling and the load force put on the screw, friction aside."""
+        p = self.params
+        return p.stiffness * (x[1] - x[3]) + p.damping * (x[2] - x[4]) - self.load_force * self._i
+
+    def _event_value(self, x: np.ndarray) -> float:
+        """Positive while the current mode holds; crosses zero at a transition."""
+        if self.mode == SLIP:
+            return self.direction * x[4]
+        torque = self._net_torque(x)
+        return min(self.friction.breakaway_pos - torque, torque - self.friction.breakaway_neg)
+
+    def _first_event(self, states: np.ndarray):
+        """Index of the first internal step whose end leaves the current mode, else None."""
+        if self.mode == SLIP:
+            bad = np.flatnonzero(self.direction * states[:, 4] <= 0.0)
+        else:
+            p = self.params
+            torque = (p.stiffness * (states[:, 1] - states[:, 3]) + p.damping * states[:, 2]
+                      - self.load_force * self._i)
+            bad = np.flatnonzero((torque > self.friction.breakaway_pos)
+                                 | (torque < self.friction.breakaway_neg))
+        return int(bad[0]) if bad.size else None
+
+    def _internal_step(self, u: float) -> None:
+        """One internal step, locating and applying every transition inside it."""
+        left = self._h
+        while left > _ROOT_XTOL:
+            mode, inputs = self._current(), self._inputs(u)
+            end = mode.propagate(self.x, inputs, left)
+            if self._event_value(end) > 0.0:
+                self.x = end
+                return
+            start = 0.0
+            if self._event_value(self.x) <= 0.0:
+                # Just broke away (velocity exactly zero): search after the first instant.
+                start = min(1e-9, left / 2)
+                if self._event_value(mode.propagate(self.x, inputs, start)) <= 0.0:
+                    self._transition(mode.propagate(self.x, inputs, start))
+                    left -= start
+                    continue
+            tau = scipy.optimize.brentq(
+                lambda s: self._event_value(mode.propagate(self.x, inputs, s)),
+                start, left, xtol=_ROOT_XTOL)
+            self._transition(mode.propagate(self.x, inputs, tau))
+            left -= tau
+
+    def _transition(self, x: np.ndarray) -> None:
+        """Apply the stick/slip rule at an event state ``x``."""
+        x = x.copy()
+        torque = self._net_torque(x)
+        bp, bn = self.friction.breakaway_pos, self.friction.breakaway_neg
+        if self.mode == STICK:
+            # Break-away: the root lies on the threshold, to within the root tolerance.
+            self.mode, self.direction = SLIP, (1 if abs(torque - bp) < abs(torque - bn) else -1)
+        else:
+            x[4] = 0.0
+            torque = self._net_torque(x)
+            if torque > bp:
+                self.mode, self.direction = SLIP, 1
+            elif torque < bn:
+                self.mode, self.direction = SLIP, -1
+            else:
+                self.mode, self.direction = STICK, 0
+        self.x = x
+
+    # ------------------------------------------------------------------------- sensors
+    def _measure(self) -> Measurement:
+        p = self.params
+        noise = self._rng.normal(0.0, p.tacho_noise_std) if p.tacho_noise_std > 0 else 0.0
+        tacho = p.tacho_gain * self.x[2] + p.tacho_offset + noise
+        # Round to the nearest count: the quantisation error is symmetric, +-half a count.
+        counts = int(math.floor(self._i * self.x[3] / p.encoder_resolution + 0.5))
+        return Measurement(
+            motor_velocity=tacho / p.tacho_gain, carriage_position=counts * p.encoder_resolution,
+            encoder_counts=counts, tacho_voltage=tacho)
