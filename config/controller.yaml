@@ -17,13 +17,15 @@ controller:
     lqe:                            # Kalman filter noise model (standard deviations per sample)
       motor_torque_noise: 2.0e-3    # N m, current-loop torque ripple
       load_torque_noise: 2.0e-3     # N m, unmodelled load torque
-      disturbance_noise: 2.0        # N m/s, rate of change of the friction disturbance
+      disturbance_noise: 0.7        # N m/s, rate of change of the friction disturbance:
+                                    # puts the disturbance mode at ~38 Hz
       tacho_noise: 0.05             # rad/s, tacho ripple and noise
       encoder_noise: 3.6e-7         # m, encoder quantisation: 1.25 um / sqrt(12)
     friction_model:                 # nonlinear friction model (section 3.2)
       ms_pos_init: 0.043            # N m, initial M_S+ (> 0)
       ms_neg_init: -0.046           # N m, initial M_S- (< 0)
-      deadband_counts: 1            # |position error| <= 1 count gives M_frs = 0 at standstill
+      deadband_counts: 0            # |error| <= this many counts gives M_frs = 0 at standstill;
+                                    # 0 = the paper's "error zero within the resolution"
       adaptation_window: 0.02       # m/s, |reference velocity| below which adaptation may run
       adaptation_time_constant: 0.005  # s, lag filter that averages x_ed during deceleration
       enable: true                  # friction model input `enable`

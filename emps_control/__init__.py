@@ -1,1 +1,1 @@
-"""Controller core, reference profiles, evaluation and ROS nodes of the EMPS friction compensation."""
+"""Controller core, reference profiles, evaluation and ROS nodes of the EMPS drive."""

@@ -48,6 +48,18 @@ class Controller:
         """Switch strategy from the next sample on; the switch is bumpless (see compensation)."""
         self._pending = comp.create(name)
 
+    def set_design(self, design: Design) -> None:
+        """Swap in a redesign (e.g. another disturbance bandwidth) from the next sample on.
+
+        The observer keeps its estimate: only gains change, so the design must describe the
+        same state (same model structure) at the same sample period.
+        """
+        if design.sample_period != self.design.sample_period:
+            raise ValueError(f"set_design: sample period {design.sample_period!r} s differs "
+                             f"from the running {self.design.sample_period!r} s")
+        self.design = design
+        self.observer.design = design
+
     def reset(self, keep_adapted: bool = True) -> None:
         """Observer to rest, friction model filter cleared (adapted ``M_S+-`` kept by default)."""
         self.observer.reset()
@@ -96,8 +108,11 @@ class Controller:
         if not structure.augmented:
             self.observer.x[5] = 0.0
             return
+        # The representation changes at the friction model output the old estimate refers to
+        # (the previous sample's), so a new output of the model then acts through the new law
+        # (e.g. the break-away kick at the start of a motion). Coming from a structure without
+        # the model, the current output is used: the total disturbance estimate is kept.
         n_d = self.design.N_d
-        # Leaving `none`, the (zero) disturbance state is taken as canonical. The old
-        # representation refers to the friction model output of the previous sample.
-        old = self._m_frs * previous.offset(n_d) if previous.augmented else np.zeros(6)
-        self.observer.x = self.observer.x + old - m_frs * structure.offset(n_d)
+        old = previous.offset(n_d) if previous.augmented else np.zeros(6)
+        m_ref = self._m_frs if previous.uses_friction_model else m_frs
+        self.observer.x = self.observer.x + m_ref * (old - structure.offset(n_d))

@@ -78,12 +78,12 @@ class FrictionModel:
         if not keep_adapted:
             self.ms_pos = self.params.ms_pos_init
             self.ms_neg = self.params.ms_neg_init
+            self.updates = 0          # adaptation steps since the last full reset
         self.filter = 0.0
         self._filtering = False
         self._direction = 0
         self._previous_speed = 0.0
         self.output = 0.0
-        self.updates = 0
 
     def error_counts(self, position_error: float) -> int:
         """Position error in whole encoder counts (the measurement's own resolution)."""

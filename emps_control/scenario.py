@@ -37,8 +37,9 @@ class Setup:
 
     @classmethod
     def load(cls, overrides=(), plant_overrides=()) -> "Setup":
-        """Defaults with parameter files that may hold plant_sim, controller and
-        reference_generator sections; ``plant_overrides`` change the plant only.
+        """Load the defaults, updated by files with plant_sim/controller/reference sections.
+
+        ``plant_overrides`` change the simulated plant only, not the design model.
         """
         controller = load_config("controller", "controller", overrides)
         model_file = controller.get("design_model_file") or None
@@ -63,7 +64,7 @@ class Setup:
         return Controller(d, fm, compensation or flat["compensation"])
 
     def profile(self, scenario: str, sample_period: float | None = None) -> Profile:
-        """Reference profile of a scenario."""
+        """Return the reference profile of a scenario."""
         flat = dict(self.reference)
         if sample_period is not None:
             flat["sample_period"] = sample_period
@@ -115,13 +116,19 @@ def run(plant: PlantParams, controller: Controller, profile: Profile, load_force
     return out
 
 
+TRANSIENT_WINDOW = 0.1   # s, length of the window after a reversal or disturbance step
+
+
 def scenario_window(scenario: str, profile: Profile) -> tuple[float, float | None]:
-    """Event time and window end of a scenario's metrics (see README, 'Metrics')."""
+    """Event time and window end of a scenario's metrics (see README, 'Metrics').
+
+    Unidirectional: the whole motion and the rest after it. Reversal and disturbance: the
+    transient, ``TRANSIENT_WINDOW`` after the velocity sign change or the load step.
+    """
     if scenario == "unidirectional":
         return profile.events["start"], None
-    if scenario == "reversal":
-        return profile.events["reversal"], profile.events["decel_start"]
-    return DISTURBANCE_TIME, None
+    event = profile.events["reversal"] if scenario == "reversal" else DISTURBANCE_TIME
+    return event, event + TRANSIENT_WINDOW
 
 
 def metrics(scenario: str, profile: Profile, data: dict, resolution: float) -> dict:

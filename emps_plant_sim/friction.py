@@ -47,7 +47,8 @@ class Friction:
 
     def stribeck_active(self, velocity: float) -> bool:
         """Whether the Stribeck term matters at this screw velocity."""
-        return self.stribeck_velocity > 0 and abs(velocity) < STRIBECK_RANGE * self.stribeck_velocity
+        return (self.stribeck_velocity > 0
+                and abs(velocity) < STRIBECK_RANGE * self.stribeck_velocity)
 
     def static_part(self, direction: int, velocity: float) -> float:
         """Velocity-independent part while sliding (Coulomb plus Stribeck excess), signed."""

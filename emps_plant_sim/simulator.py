@@ -57,10 +57,14 @@ class _Mode:
 
     def __init__(self, a: np.ndarray, b: np.ndarray, step: float, steps: int):
         n, m = b.shape
+        self.states = n
         self.augmented = np.zeros((n + m, n + m))
         self.augmented[:n, :n] = a
         self.augmented[:n, n:] = b
         phi, gamma = self._discretise(step)
+        # The durations propagate() is asked for most (a whole internal step, and half of one
+        # for the Stribeck midpoint), discretised once.
+        self._cache = {step: (phi, gamma), step / 2: self._discretise(step / 2)}
         # Stacked powers: state after k+1 internal steps = sx[k] @ x + sv[k] @ inputs.
         self.sx = np.empty((steps, n, n))
         self.sv = np.empty((steps, n, m))
@@ -70,13 +74,19 @@ class _Mode:
             px, pv = phi @ px, phi @ pv + gamma
 
     def _discretise(self, duration: float):
-        n = self.sx.shape[1] if hasattr(self, "sx") else self.augmented.shape[0] - 2
+        n = self.states
         full = scipy.linalg.expm(self.augmented * duration)
+        # A state whose derivative is identically zero (the screw while it sticks) stays
+        # exactly constant; expm's round-off would let it creep by ~1e-16 of the other states
+        # per step.
+        frozen = ~self.augmented.any(axis=1)
+        full[frozen] = np.eye(full.shape[0])[frozen]
         return full[:n, :n], full[:n, n:]
 
     def propagate(self, x: np.ndarray, inputs: np.ndarray, duration: float) -> np.ndarray:
         """Exact state after ``duration`` seconds with constant inputs."""
-        phi, gamma = self._discretise(duration)
+        cached = self._cache.get(duration)
+        phi, gamma = cached if cached is not None else self._discretise(duration)
         return phi @ x + gamma @ inputs
 
 
@@ -117,7 +127,7 @@ class PlantSimulator:
         return self._measurement
 
     def truth(self) -> Truth:
-        """True state at the current sample instant."""
+        """Return the true state at the current sample instant."""
         x, i = self.x, self._i
         return Truth(
             time=self.time, motor_angle=x[1], motor_velocity=x[2], screw_angle=x[3],
@@ -162,10 +172,18 @@ class PlantSimulator:
     def _current(self) -> _Mode:
         return self._slip if self.mode == SLIP else self._stick
 
-    def _inputs(self, u: float) -> np.ndarray:
+    def _inputs(self, u: float, mode: _Mode | None = None, span: float = 0.0) -> np.ndarray:
+        """Constant inputs ``[u, u_pd less its viscous part]`` for the next ``span`` seconds."""
         load = self.load_force * self._i
         if self.mode == SLIP:
-            load += self.friction.static_part(self.direction, self.x[4])
+            velocity = self.x[4]
+            if mode is not None and span > 0.0 and self.friction.stribeck_active(velocity):
+                # Stribeck friction varies with the velocity: hold it at its value at the
+                # predicted midpoint velocity, second-order accurate in the internal step
+                # (its value at the start would be first order only).
+                start = load + self.friction.static_part(self.direction, velocity)
+                velocity = mode.propagate(self.x, np.array([u, start]), span / 2)[4]
+            load += self.friction.static_part(self.direction, velocity)
         return np.array([u, load])
 
     def _net_torque(self, x: np.ndarray) -> float:
@@ -196,7 +214,8 @@ class PlantSimulator:
         """One internal step, locating and applying every transition inside it."""
         left = self._h
         while left > _ROOT_XTOL:
-            mode, inputs = self._current(), self._inputs(u)
+            mode = self._current()
+            inputs = self._inputs(u, mode, left)
             end = mode.propagate(self.x, inputs, left)
             if self._event_value(end) > 0.0:
                 self.x = end

@@ -1,0 +1,137 @@
+"""``emps_evaluate``: the paper's comparisons as numbers and figures, offline.
+
+Runs the closed loop of plant, reference and controller for each scenario, compensation mode
+and disturbance bandwidth scale, prints a metrics table and optionally writes JSON and plots.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+from . import compensation
+from .friction_model import FrictionModelError
+from .reference import ReferenceParamError
+from .scenario import SCENARIOS, Setup, load_force_of, metrics, run
+
+
+def adapt(setup: Setup, controller, cycles: int, sample_period=None) -> None:
+    """Run ``cycles`` back-and-forth motions with adaptation on (a learning phase)."""
+    if cycles <= 0:
+        return
+    fm = controller.friction_model
+    adapt_before = fm.adapt
+    fm.adapt = True
+    profile = setup.profile("reversal", sample_period)
+    for _ in range(cycles):
+        run(setup.plant, controller, profile)
+        controller.reset(keep_adapted=True)
+    fm.adapt = adapt_before
+
+
+def evaluate(setup: Setup, scenarios, modes, scales, adapt_cycles=0, sample_period=None,
+             progress=None):
+    """Run every combination; returns ``(runs, traces)`` with traces keyed like the runs."""
+    runs, traces, learned = [], {}, {}
+    combos = [(sc, m, s) for s in scales for sc in scenarios for m in modes]
+    for index, (scenario, mode, scale) in enumerate(combos, 1):
+        started = time.perf_counter()
+        controller = setup.build_controller(mode, scale, sample_period)
+        if scale not in learned:
+            # The learning phase runs the paper's figure-13 structure (injected), once per scale.
+            learner = setup.build_controller("injected", scale, sample_period)
+            adapt(setup, learner, adapt_cycles, sample_period)
+            learned[scale] = (learner.friction_model.ms_pos, learner.friction_model.ms_neg)
+        fm = controller.friction_model
+        fm.ms_pos, fm.ms_neg = learned[scale]
+        profile = setup.profile(scenario, sample_period)
+        data = run(setup.plant, controller, profile, load_force_of(scenario))
+        result = {"scenario": scenario, "mode": mode, "disturbance_bandwidth_scale": scale,
+                  "sample_period_s": controller.design.sample_period,
+                  "adapt_cycles": adapt_cycles,
+                  "ms_pos_nm": fm.ms_pos, "ms_neg_nm": fm.ms_neg,
+                  "metrics": metrics(scenario, profile, data, setup.plant.encoder_resolution)}
+        runs.append(result)
+        traces[(scenario, mode, scale)] = (profile, data)
+        if progress:
+            progress(f"[{index}/{len(combos)}] {scenario} {mode} scale {scale}: "
+                     f"peak {result['metrics']['peak_error_um']:.2f} um "
+                     f"({time.perf_counter() - started:.2f} s)")
+    return runs, traces
+
+
+def format_table(runs) -> str:
+    """Metrics as a fixed-width table."""
+    cols = ("peak_error_um", "iae_um_ms", "rms_error_um", "settle_time_ms", "residual_um",
+            "final_error_um", "max_abs_u_servo_v")
+    head = f"{'scenario':<15}{'mode':<12}{'scale':>6}" + "".join(f"{c:>19}" for c in cols)
+    lines = [head, "-" * len(head)]
+    for r in runs:
+        cells = []
+        for c in cols:
+            v = r["metrics"][c]
+            cells.append(f"{'never':>19}" if v is None else f"{v:>19.2f}")
+        lines.append(f"{r['scenario']:<15}{r['mode']:<12}{r['disturbance_bandwidth_scale']:>6.2f}"
+                     + "".join(cells))
+    return "\n".join(lines)
+
+
+def _choices(values, allowed, what):
+    if not values or "all" in values:
+        return list(allowed)
+    bad = [v for v in values if v not in allowed]
+    if bad:
+        raise SystemExit(f"emps_evaluate: unknown {what} {', '.join(bad)}; "
+                         f"choose from {', '.join(allowed)} or all")
+    return list(dict.fromkeys(values))
+
+
+def main(argv=None) -> int:
+    """Command-line entry point."""
+    parser = argparse.ArgumentParser(prog="emps_evaluate", description=__doc__.splitlines()[0])
+    parser.add_argument("--scenario", action="append", help=f"{', '.join(SCENARIOS)} or all")
+    parser.add_argument("--mode", action="append",
+                        help=f"{', '.join(compensation.NAMES)} or all")
+    parser.add_argument("--disturbance-bandwidth-scale", action="append", type=float,
+                        dest="scales", help="scale of the disturbance mode (repeatable)")
+    parser.add_argument("--params", action="append", default=[],
+                        help="ROS 2 parameter file overriding config/ (repeatable)")
+    parser.add_argument("--adapt-cycles", type=int, default=0,
+                        help="back-and-forth motions with adaptation before each run")
+    parser.add_argument("--sample-period", type=float, help="controller sample period (s)")
+    parser.add_argument("--json", help="write the results as JSON to this file")
+    parser.add_argument("--plots", help="write the paper's figures as PNGs to this folder")
+    args = parser.parse_args(argv)
+    scenarios = _choices(args.scenario, SCENARIOS, "scenario")
+    modes = _choices(args.mode, compensation.NAMES, "mode")
+    if args.adapt_cycles < 0:
+        parser.error("--adapt-cycles must be >= 0")
+    try:
+        setup = Setup.load(args.params)
+        scales = args.scales or [float(setup.controller["disturbance_bandwidth_scale"])]
+        if any(not s > 0 for s in scales):
+            parser.error("--disturbance-bandwidth-scale must be > 0")
+        from emps_plant_sim.report import plant_figures
+        peak_velocity = float(setup.reference["peak_velocity"])
+        plant = plant_figures(setup.plant, peak_velocity)
+        runs, traces = evaluate(setup, scenarios, modes, scales, args.adapt_cycles,
+                                args.sample_period,
+                                lambda msg: print(msg, file=sys.stderr, flush=True))
+    except (ValueError, OSError, ReferenceParamError, FrictionModelError) as err:
+        print(f"emps_evaluate: {err}", file=sys.stderr)
+        return 2
+    print(format_table(runs))
+    if args.json:
+        with open(args.json, "w", encoding="utf-8") as handle:
+            json.dump({"plant": plant, "runs": runs}, handle, indent=2)
+    if args.plots:
+        from .plots import write_evaluation_plots
+        for path in write_evaluation_plots(traces, args.plots):
+            print(f"wrote {path}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,71 @@
+"""Figures of the paper from evaluation traces (matplotlib, written as PNG)."""
+
+from __future__ import annotations
+
+import os
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+# Which paper figures each of our plots corresponds to.
+PAPER_FIGURES = {
+    ("unidirectional", "none"): "7 (top)", ("reversal", "none"): "7 (bottom)",
+    ("disturbance", "none"): "8", ("disturbance", "linear"): "11",
+    ("disturbance", "injected"): "15", ("disturbance", "feedforward"): "21",
+    ("reversal", "linear"): "10, 12", ("reversal", "injected"): "14, 16 (17, 18 at scale 0.5)",
+    ("reversal", "feedforward"): "20, 22",
+}
+
+
+def _scale_tag(scale: float) -> str:
+    return f"{scale:g}".replace(".", "p")
+
+
+def write_evaluation_plots(traces: dict, folder: str) -> list[str]:
+    """Position errors per scenario and scale (modes overlaid) and friction estimates."""
+    os.makedirs(folder, exist_ok=True)
+    written = []
+    groups = {}
+    for (scenario, mode, scale), trace in traces.items():
+        groups.setdefault((scenario, scale), []).append((mode, trace))
+    for (scenario, scale), items in groups.items():
+        fig, ax = plt.subplots(figsize=(8, 4))
+        for mode, (profile, data) in items:
+            ax.plot(data["time"], data["error"] * 1e6, label=mode, linewidth=1)
+        ax.axhspan(-1.25, 1.25, color="0.85", label="+-1 count")
+        for name, t in profile.events.items():
+            if name in ("start", "reversal", "end"):
+                ax.axvline(t, color="0.5", linestyle=":", linewidth=0.8)
+        ax.set_xlabel("time (s)")
+        ax.set_ylabel("position error (um)")
+        ax.set_title(f"{scenario}: position error, disturbance bandwidth scale {scale:g}")
+        ax.legend(loc="upper right", fontsize=8)
+        ax.grid(True, alpha=0.3)
+        path = os.path.join(folder, f"error_{scenario}_scale{_scale_tag(scale)}.png")
+        fig.tight_layout()
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        written.append(path)
+    for (scenario, mode, scale), (profile, data) in traces.items():
+        if scenario != "reversal" or mode == "none":
+            continue
+        fig, ax = plt.subplots(figsize=(8, 4))
+        ax.plot(data["time"], data["friction_torque"] * 1e3, color="0.6", label="plant friction")
+        ax.plot(data["time"], data["x_ed"] * 1e3, label="x_ed", linewidth=1)
+        if mode != "linear":
+            ax.plot(data["time"], data["m_frs"] * 1e3, label="M_frs", linewidth=1)
+            ax.plot(data["time"], (data["x_ed"] + data["m_frs"]) * 1e3, label="x_ed + M_frs",
+                    linewidth=1.2)
+        ax.set_xlabel("time (s)")
+        ax.set_ylabel("friction torque (mN m)")
+        ax.set_title(f"reversal: friction estimate, {mode}, scale {scale:g}")
+        ax.legend(loc="upper right", fontsize=8)
+        ax.grid(True, alpha=0.3)
+        path = os.path.join(folder, f"friction_estimate_{mode}_scale{_scale_tag(scale)}.png")
+        fig.tight_layout()
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        written.append(path)
+    return written

@@ -1,0 +1,539 @@
+"""``plant_sim`` node: the simulated EMPS drive (:class:`PlantSimulator`) on the ROS graph.
+
+A thin adapter: all physics is in :mod:`emps_plant_sim.simulator`. Parameters are the
+``plant_sim`` section of ``config/plant.yaml`` (defaults are read from that file, so the node
+starts without ``--params-file``; every physical parameter is read-only) plus the node's own
+``timing_mode``, ``lockstep_timeout``, ``autostart``, ``publish_clock`` and
+``disturbance.step_force`` / ``disturbance.step_time`` (the load force ``F_l`` becomes
+``step_force`` from sim time ``step_time`` on, exactly as ``scenario.load_force_of`` applies
+it: the force of time ``t_k`` is set before the measurement of sample k is published and held
+over the step that follows).
+
+Timing modes
+------------
+``lockstep`` (default): publish sample k (time ``k * Ts``), wait for the ``command`` whose
+stamp equals that sample's stamp, step once with it, publish sample k + 1. The loop is driven by
+the command callback; a steady-clock timer of ``lockstep_timeout`` (s of wall time) is the
+watchdog: when it fires the plant holds the last command, steps and counts a lockstep miss.
+Commands with another stamp are counted late and ignored. This reproduces the offline
+``scenario.run`` sample by sample. ``realtime``: a steady-clock timer at the sample period
+steps the plant with zero-order hold on the latest command; a command whose stamp is not the
+latest sample's is counted late (it is still applied if newer than the held one), a sample
+stepped without its own command counts as a deadline miss.
+
+The plant advances only when started: with ``autostart`` (default true) as soon as the loop is
+closed (a ``command`` publisher and a ``measurement`` subscriber are matched; in ``realtime``
+at once), else on ``~/start``. ``~/reset`` puts the plant back to rest at sample 0 (``/clock``
+restarts at 0, the counters too); downstream nodes see the measurement stamp go back.
+
+Topics (names relative, so ``-r __ns:=/axis1`` runs a second drive; ``/clock`` is absolute and
+is remapped per drive with ``-r /clock:=clock``) and QoS:
+
+================  ===================================  ====================================
+topic             type                                 QoS
+================  ===================================  ====================================
+``measurement``   sensor_msgs/JointState (out)         reliable, keep last 10, volatile
+``command``       sensor_msgs/JointState (in)          reliable, keep last 10, volatile
+``ground_truth``  sensor_msgs/JointState (out)         reliable, keep last 100, volatile
+``plant_state``   diagnostic_msgs/DiagnosticArray      reliable, keep last 1, transient local
+``/clock``        rosgraph_msgs/Clock (out)            best effort, keep last 1, volatile
+================  ===================================  ====================================
+
+Lockstep must lose nothing, hence reliable loop topics. ``/clock`` uses rclcpp's ``ClockQoS``:
+rclpy's ``TimeSource`` subscribes best effort with depth 1, which matches it (and would also
+match a reliable publisher; best effort keeps a slow sim-time subscriber from costing the
+loop anything). ``plant_state`` is latched so a late subscriber gets the current state; it is
+published every 0.5 s of wall time and at start, reset and the first miss.
+
+``measurement``: name ``[motor, carriage]``, velocity ``[tacho motor velocity rad/s, nan]``,
+position ``[nan, encoder carriage position m]``, stamp = sim time of the sample.
+``ground_truth``: name ``[motor, screw, carriage]``; position ``[rad, rad, m]``, velocity
+``[rad/s, rad/s, m/s]``, effort ``[motor torque N m, friction torque N m, load force N]``.
+``command``: name ``[motor]``, effort ``[u_servo V]``, stamp = stamp of the measurement it
+answers.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+
+import rclpy
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    IntegerRange,
+    ParameterDescriptor,
+    SetParametersResult,
+)
+from rclpy.clock import Clock, ClockType
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock as ClockMsg
+from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
+
+from emps_control.config import load_config
+
+from .params import PARAMETER_NAMES, PlantParamError, PlantParams
+from .simulator import PlantSimulator
+
+NODE_NAME = "plant_sim"
+CONFIG = "plant"
+TIMING_MODES = ("lockstep", "realtime")
+LOOP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                      reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+TRACE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+                       reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.VOLATILE)
+STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                       reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
+CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                       reliability=ReliabilityPolicy.BEST_EFFORT,
+                       durability=DurabilityPolicy.VOLATILE)
+STATE_PERIOD = 0.5      # s wall time between plant_state messages
+AUTOSTART_POLL = 0.05   # s wall time between checks whether the loop is closed
+STEP_TIME_TOLERANCE = 1e-12  # s, as scenario.load_force_of: the step lands on its sample
+NAN = float("nan")
+
+
+class PlantNodeError(RuntimeError):
+    """The node cannot start with these parameters; the message is meant for the user."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Spec:
+    """How one parameter is declared: meaning with unit, range, whether it needs a restart."""
+
+    description: str
+    low: float | None = None
+    high: float | None = None
+    read_only: bool = True
+    constraints: str = ""
+
+
+_BIG = 1.0e6
+PARAMETERS = {
+    "sample_period": Spec("Sample period of the plant, its sensors and /clock (s); must equal "
+                          "the controller's", 1e-6, 1.0),
+    "internal_step": Spec("Exact-discretisation step inside a sample (s); must divide "
+                          "sample_period", 1e-9, 1.0),
+    "seed": Spec("Seed of the tacho noise generator (-)", 0, 2**31 - 1),
+    "amplifier.gain": Spec("Motor torque per servo voltage (N m/V)", 0.0, _BIG),
+    "amplifier.saturation": Spec("Servo amplifier input range, +- (V)", 0.0, _BIG),
+    "amplifier.current_loop_time_constant": Spec("First-order lag of the current loop (s)",
+                                                 0.0, _BIG),
+    "motor.inertia": Spec("Motor rotor inertia with tachometer (kg m^2)", 0.0, _BIG),
+    "coupling.stiffness": Spec("Torsional stiffness of the motor-screw coupling (N m/rad)",
+                               0.0, _BIG),
+    "coupling.damping": Spec("Damping of the coupling (N m s/rad)", 0.0, _BIG),
+    "screw.inertia": Spec("Ball screw inertia (kg m^2)", 0.0, _BIG),
+    "screw.lead": Spec("Ball screw lead (m/rev)", 0.0, _BIG),
+    "carriage.mass": Spec("Carriage mass with load (kg)", 0.0, _BIG),
+    "friction.coulomb_pos": Spec("Coulomb friction for positive velocity, magnitude (N m)",
+                                 0.0, _BIG),
+    "friction.coulomb_neg": Spec("Coulomb friction for negative velocity, magnitude (N m)",
+                                 0.0, _BIG),
+    "friction.breakaway_pos": Spec("Break-away torque in positive direction, >= coulomb_pos "
+                                   "(N m)", 0.0, _BIG),
+    "friction.breakaway_neg": Spec("Break-away torque in negative direction, magnitude, >= "
+                                   "coulomb_neg (N m)", 0.0, _BIG),
+    "friction.viscous": Spec("Viscous friction coefficient (N m s/rad)", 0.0, _BIG),
+    "friction.stribeck_velocity": Spec("Stribeck decay velocity, 0 disables (rad/s)", 0.0, _BIG),
+    "friction_wheel.engaged": Spec("Whether the friction wheel adds its friction (bool)"),
+    "friction_wheel.coulomb": Spec("Coulomb friction the wheel adds (N m)", 0.0, _BIG),
+    "friction_wheel.breakaway": Spec("Break-away torque the wheel adds (N m)", 0.0, _BIG),
+    "friction_wheel.viscous": Spec("Viscous friction the wheel adds (N m s/rad)", 0.0, _BIG),
+    "tacho.gain": Spec("Tachometer gain (V s/rad)", 0.0, _BIG),
+    "tacho.noise_std": Spec("White noise of the tacho voltage, standard deviation (V)", 0.0,
+                            _BIG),
+    "tacho.offset": Spec("Constant tacho offset (V)", -_BIG, _BIG),
+    "encoder.resolution": Spec("Encoder resolution at the carriage (m/count)", 0.0, _BIG),
+}
+NODE_DEFAULTS = {
+    "timing_mode": "lockstep",
+    "lockstep_timeout": 1.0,
+    "autostart": True,
+    "publish_clock": True,
+    "disturbance.step_force": 0.0,
+    "disturbance.step_time": 0.0,
+}
+PARAMETERS.update({
+    "timing_mode": Spec("lockstep: step when the command of the published sample arrives; "
+                        "realtime: step on a wall-clock timer at the sample period (-)",
+                        constraints="one of: " + ", ".join(TIMING_MODES)),
+    "lockstep_timeout": Spec("Wall time to wait for a command in lockstep; then the last "
+                             "command is held and a miss counted (s)", 1e-3, 3600.0,
+                             read_only=False),
+    "autostart": Spec("Start stepping once the loop is closed (a controller is connected); "
+                      "false: wait for ~/start (bool)"),
+    "publish_clock": Spec("Publish the sim time on /clock (bool); remap /clock per drive"),
+    "disturbance.step_force": Spec("Load force F_l from step_time on; > 0 pushes the carriage "
+                                   "towards negative x (N)", -_BIG, _BIG, read_only=False),
+    "disturbance.step_time": Spec("Sim time at which the load force steps to step_force (s)",
+                                  0.0, _BIG, read_only=False),
+})
+
+
+def stamp_of(ns: int) -> Time:
+    """Return a ``builtin_interfaces/Time`` for ``ns`` nanoseconds."""
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def ns_of(stamp: Time) -> int:
+    """Return the nanoseconds of a ``builtin_interfaces/Time``."""
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def _descriptor(spec: Spec, default) -> ParameterDescriptor:
+    descriptor = ParameterDescriptor(description=spec.description, read_only=spec.read_only,
+                                     additional_constraints=spec.constraints)
+    if spec.low is not None and not isinstance(default, bool):
+        if isinstance(default, int):
+            descriptor.integer_range = [IntegerRange(from_value=int(spec.low),
+                                                     to_value=int(spec.high), step=0)]
+        elif isinstance(default, float):
+            descriptor.floating_point_range = [FloatingPointRange(
+                from_value=float(spec.low), to_value=float(spec.high), step=0.0)]
+    return descriptor
+
+
+def _kv(key: str, value) -> KeyValue:
+    if isinstance(value, bool):
+        text = "true" if value else "false"
+    elif isinstance(value, float):
+        text = repr(value)
+    else:
+        text = str(value)
+    return KeyValue(key=key, value=text)
+
+
+class PlantSimNode(Node):
+    """Publish the plant's samples and step it with the commands that answer them."""
+
+    def __init__(self, **kwargs):
+        super().__init__(NODE_NAME, **kwargs)
+        self._declare_parameters()
+        get = self.get_parameter
+        flat = {name: get(name).value for name in PARAMETER_NAMES}
+        try:
+            self.params = PlantParams.from_dict(flat)
+        except PlantParamError as exc:
+            raise PlantNodeError(str(exc)) from None
+        self.timing_mode = get("timing_mode").value
+        if self.timing_mode not in TIMING_MODES:
+            raise PlantNodeError(f"timing_mode '{self.timing_mode}': choose one of "
+                                 f"{', '.join(TIMING_MODES)}")
+        self.period_ns = round(self.params.sample_period * 1e9)
+        if abs(self.period_ns * 1e-9 - self.params.sample_period) > 1e-15:
+            raise PlantNodeError(f"sample_period {self.params.sample_period!r} s is not a "
+                                 "whole number of nanoseconds (stamps would drift)")
+        for name in ("disturbance.step_force", "disturbance.step_time", "lockstep_timeout"):
+            reason = self._check(name, get(name).value)
+            if reason:
+                raise PlantNodeError(reason)
+        self.step_force = float(get("disturbance.step_force").value)
+        self.step_time = float(get("disturbance.step_time").value)
+        self.sim = PlantSimulator(self.params)
+        self.running = False
+        self._reset_counters()
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+
+        self._pub_measurement = self.create_publisher(JointState, "measurement", LOOP_QOS)
+        self._pub_truth = self.create_publisher(JointState, "ground_truth", TRACE_QOS)
+        self._pub_state = self.create_publisher(DiagnosticArray, "plant_state", STATE_QOS)
+        self._pub_clock = (self.create_publisher(ClockMsg, "/clock", CLOCK_QOS)
+                           if get("publish_clock").value else None)
+        self.create_subscription(JointState, "command", self._on_command, LOOP_QOS)
+        self.create_service(Trigger, "~/start", self._on_start)
+        self.create_service(Trigger, "~/reset", self._on_reset)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.create_timer(STATE_PERIOD, self._on_state_timer, clock=self._steady)
+
+        self._watchdog = None
+        self._ticker = None
+        self._autostart_timer = None
+        if get("autostart").value:
+            if self.timing_mode == "realtime":
+                self._start()
+            else:
+                self._autostart_timer = self.create_timer(AUTOSTART_POLL, self._try_autostart,
+                                                          clock=self._steady)
+        self._publish_state()
+        self.get_logger().info(
+            f"ready: {self.timing_mode}, Ts = {self.params.sample_period:g} s, "
+            f"{'autostart' if get('autostart').value else 'waiting for ~/start'}, "
+            f"load force {self.step_force:g} N from t = {self.step_time:g} s")
+
+    # -- parameters -------------------------------------------------------------------------
+
+    def _declare_parameters(self) -> None:
+        defaults = dict(NODE_DEFAULTS)
+        defaults.update(load_config(CONFIG, NODE_NAME))
+        for name, default in defaults.items():
+            spec = PARAMETERS.get(name, Spec(f"see config/{CONFIG}.yaml"))
+            if spec.low is not None and isinstance(spec.low, float) \
+                    and isinstance(default, int) and not isinstance(default, bool):
+                default = float(default)
+            self.declare_parameter(name, default, _descriptor(spec, default))
+
+    @staticmethod
+    def _check(name: str, value) -> str:
+        """Return why ``value`` is bad for the run-time parameter ``name`` ('' if it is fine)."""
+        if name in ("disturbance.step_force", "disturbance.step_time", "lockstep_timeout"):
+            if not math.isfinite(value):
+                return f"{name} = {value!r}: must be finite"
+            if name == "disturbance.step_time" and value < 0:
+                return f"{name} = {value!r}: must be >= 0 (s of sim time)"
+            if name == "lockstep_timeout" and value <= 0:
+                return f"{name} = {value!r}: must be > 0 (s of wall time)"
+        return ""
+
+    def _on_set_parameters(self, parameters) -> SetParametersResult:
+        for parameter in parameters:
+            reason = self._check(parameter.name, parameter.value)
+            if reason:
+                return SetParametersResult(successful=False, reason=reason)
+        for parameter in parameters:
+            if parameter.name == "disturbance.step_force":
+                self.step_force = float(parameter.value)
+            elif parameter.name == "disturbance.step_time":
+                self.step_time = float(parameter.value)
+            elif parameter.name == "lockstep_timeout" and self._watchdog is not None:
+                self._arm_watchdog(float(parameter.value))
+        return SetParametersResult(successful=True)
+
+    # -- loop -------------------------------------------------------------------------------
+
+    def load_force(self, t: float) -> float:
+        """Load force F_l(t) of the disturbance step (N), as ``scenario.load_force_of``."""
+        return self.step_force if t >= self.step_time - STEP_TIME_TOLERANCE else 0.0
+
+    def _reset_counters(self) -> None:
+        self.lockstep_misses = 0
+        self.deadline_misses = 0
+        self.late_commands = 0
+        self.invalid_commands = 0
+        self.watchdog = "idle"
+        self.u_held = 0.0
+        self.u_stamp_ns = -1
+        self._answered = False
+        self._rate_mark = (time.monotonic(), 0)
+        self.rate = 0.0
+
+    @property
+    def stamp_ns(self) -> int:
+        """Stamp of the current (last published) sample in ns."""
+        return self.sim.samples * self.period_ns
+
+    def _publish_sample(self) -> None:
+        """Set F_l(t_k) and publish sample k: /clock, measurement, ground truth."""
+        sim = self.sim
+        sim.load_force = self.load_force(sim.time)
+        stamp = stamp_of(self.stamp_ns)
+        self._answered = False
+        if self._pub_clock is not None:
+            self._pub_clock.publish(ClockMsg(clock=stamp))
+        meas = sim.measure()
+        msg = JointState(name=["motor", "carriage"], position=[NAN, meas.carriage_position],
+                         velocity=[meas.motor_velocity, NAN])
+        msg.header.stamp = stamp
+        self._pub_measurement.publish(msg)
+        t = sim.truth()
+        truth = JointState(
+            name=["motor", "screw", "carriage"],
+            position=[t.motor_angle, t.screw_angle, t.carriage_position],
+            velocity=[t.motor_velocity, t.screw_velocity, t.carriage_velocity],
+            effort=[t.motor_torque, t.friction_torque, t.load_force])
+        truth.header.stamp = stamp
+        self._pub_truth.publish(truth)
+
+    def _advance(self) -> None:
+        """Step one sample with the held command and publish the next sample."""
+        self.sim.step(self.u_held)
+        self._publish_sample()
+
+    def _try_autostart(self) -> None:
+        if self.running:
+            self._autostart_timer.cancel()
+            return
+        if self.count_publishers(self.resolve_topic_name("command")) > 0 \
+                and self._pub_measurement.get_subscription_count() > 0:
+            self._autostart_timer.cancel()
+            self._start()
+
+    def _start(self) -> None:
+        self.running = True
+        self.watchdog = "ok"
+        self._rate_mark = (time.monotonic(), self.sim.samples)
+        self._publish_sample()
+        if self.timing_mode == "lockstep":
+            self._arm_watchdog(float(self.get_parameter("lockstep_timeout").value))
+        else:
+            self._ticker = self.create_timer(self.params.sample_period, self._on_tick,
+                                             clock=self._steady)
+        self.get_logger().info(f"started at sample {self.sim.samples} ({self.timing_mode})")
+        self._publish_state()
+
+    def _arm_watchdog(self, timeout: float) -> None:
+        if self._watchdog is not None:
+            self.destroy_timer(self._watchdog)
+        self._watchdog = self.create_timer(timeout, self._on_timeout, clock=self._steady)
+
+    def _command_value(self, msg: JointState) -> float | None:
+        """u_servo of a command message, or None (counted invalid) if it has none."""
+        index = 0
+        if msg.name:
+            try:
+                index = list(msg.name).index("motor")
+            except ValueError:
+                index = -1
+        if 0 <= index < len(msg.effort) and math.isfinite(msg.effort[index]):
+            return float(msg.effort[index])
+        self.invalid_commands += 1
+        if self.invalid_commands == 1 or self.invalid_commands % 1000 == 0:
+            self.get_logger().warning(
+                f"invalid command (no finite effort for 'motor'): name {list(msg.name)}, "
+                f"effort {list(msg.effort)}; {self.invalid_commands} so far")
+        return None
+
+    def _on_command(self, msg: JointState) -> None:
+        ns = ns_of(msg.header.stamp)
+        u = self._command_value(msg)
+        if u is None:
+            return
+        if not self.running or ns != self.stamp_ns or self._answered:
+            self.late_commands += 1
+            if self.late_commands == 1 or self.late_commands % 1000 == 0:
+                self.get_logger().warning(
+                    f"late command for t = {ns * 1e-9:.6f} s at sample {self.sim.samples} "
+                    f"(t = {self.sim.time:.6f} s); {self.late_commands} so far")
+            # Realtime holds the latest command: a late one still replaces an older one.
+            if self.running and self.timing_mode == "realtime" and ns > self.u_stamp_ns:
+                self.u_held, self.u_stamp_ns = u, ns
+            return
+        self.u_held, self.u_stamp_ns = u, ns
+        self._answered = True
+        if self.timing_mode == "lockstep":
+            self.watchdog = "ok"
+            self._watchdog.reset()
+            self._advance()
+
+    def _on_timeout(self) -> None:
+        if not self.running or self.timing_mode != "lockstep":
+            return
+        self.lockstep_misses += 1
+        self.watchdog = "timeout, holding the last command"
+        if self.lockstep_misses == 1 or self.lockstep_misses % 100 == 0:
+            self.get_logger().warning(
+                f"no command for sample {self.sim.samples} (t = {self.sim.time:.6f} s) within "
+                f"{self.get_parameter('lockstep_timeout').value:g} s: holding u = "
+                f"{self.u_held:g} V; {self.lockstep_misses} miss(es)")
+            self._publish_state()
+        self._advance()
+
+    def _on_tick(self) -> None:
+        if not self._answered:
+            self.deadline_misses += 1
+            self.watchdog = "holding the last command"
+        else:
+            self.watchdog = "ok"
+        self._advance()
+
+    # -- services ---------------------------------------------------------------------------
+
+    def _on_start(self, request: Trigger.Request, response: Trigger.Response):
+        if self.running:
+            response.success = False
+            response.message = (f"already running ({self.timing_mode}) at sample "
+                                f"{self.sim.samples}, t = {self.sim.time:.6f} s")
+            return response
+        if self._autostart_timer is not None:
+            self._autostart_timer.cancel()
+        self._start()
+        response.success = True
+        response.message = f"started at sample {self.sim.samples} ({self.timing_mode})"
+        return response
+
+    def _on_reset(self, request: Trigger.Request, response: Trigger.Response):
+        before = (f"sample {self.sim.samples}, t = {self.sim.time:.6f} s, "
+                  f"{self.lockstep_misses} lockstep miss(es), {self.deadline_misses} deadline "
+                  f"miss(es), {self.late_commands} late command(s)")
+        self.sim.reset()
+        self._reset_counters()
+        if self.running:
+            self.watchdog = "ok"
+            self._publish_sample()
+            if self._watchdog is not None:
+                self._watchdog.reset()
+        response.success = True
+        response.message = (f"reset to rest at sample 0, t = 0 (clock restarted); was {before}"
+                            f"{'; running' if self.running else '; waiting for ~/start'}")
+        self.get_logger().info(response.message)
+        self._publish_state()
+        return response
+
+    # -- state ------------------------------------------------------------------------------
+
+    def _on_state_timer(self) -> None:
+        now, samples = time.monotonic(), self.sim.samples
+        mark_time, mark_samples = self._rate_mark
+        if self.running and now > mark_time and samples >= mark_samples:
+            self.rate = (samples - mark_samples) / (now - mark_time)
+        self._rate_mark = (now, samples)
+        self._publish_state()
+
+    def _publish_state(self) -> None:
+        samples = self.sim.samples
+        misses = self.lockstep_misses + self.deadline_misses
+        level = DiagnosticStatus.OK if self.watchdog in ("ok", "idle") else DiagnosticStatus.WARN
+        status = DiagnosticStatus(
+            level=level, name=self.get_fully_qualified_name(), hardware_id="emps_plant_sim",
+            message=(f"{'running' if self.running else 'idle'}, {self.timing_mode}, "
+                     f"{misses} miss(es), {self.late_commands} late"),
+            values=[
+                _kv("running", self.running),
+                _kv("timing_mode", self.timing_mode),
+                _kv("samples", samples),
+                _kv("time", self.sim.time),
+                _kv("lockstep_misses", self.lockstep_misses),
+                _kv("deadline_misses", self.deadline_misses),
+                _kv("late_commands", self.late_commands),
+                _kv("invalid_commands", self.invalid_commands),
+                _kv("watchdog", self.watchdog),
+                _kv("u_held", self.u_held),
+                _kv("load_force", self.sim.load_force),
+                _kv("sample_rate_hz", self.rate),
+            ])
+        msg = DiagnosticArray(status=[status])
+        msg.header.stamp = stamp_of(self.stamp_ns)
+        self._pub_state.publish(msg)
+
+
+def main(args=None) -> int:
+    """Run the plant until Ctrl-C, SIGTERM or shutdown; return the exit code."""
+    rclpy.init(args=args)
+    node = None
+    code = 0
+    try:
+        node = PlantSimNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except (PlantNodeError, InvalidParameterTypeException, InvalidParameterValueException) as exc:
+        rclpy.logging.get_logger(NODE_NAME).error(f"cannot start: {exc}")
+        code = 1
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,223 @@
+"""Closed-loop acceptance of the controller and its compensations (offline, no ROS)."""
+
+import numpy as np
+import pytest
+
+from emps_control.evaluate import adapt
+from emps_control.scenario import SCENARIOS, Setup, load_force_of, metrics, run
+
+BAND_UM = 1.25 * (1 + 1e-9)     # one encoder count; float slack of reference - counts * res
+
+
+@pytest.fixture(scope="module")
+def setup():
+    """Load the default configuration once."""
+    return Setup.load()
+
+
+def _run(setup, scenario, mode, scale=None, sample_period=None, plant=None, controller=None):
+    controller = controller or setup.build_controller(mode, scale, sample_period)
+    profile = setup.profile(scenario, sample_period)
+    data = run(plant or setup.plant, controller, profile, load_force_of(scenario))
+    return metrics(scenario, profile, data, setup.plant.encoder_resolution), data
+
+
+@pytest.fixture(scope="module", params=[None, 0.0005], ids=["1ms", "0.5ms"])
+def results(request, setup):
+    """Run the three scenarios for none, linear and injected at one sample period."""
+    return {(sc, m): _run(setup, sc, m, sample_period=request.param)[0]
+            for sc in SCENARIOS for m in ("none", "linear", "injected")}
+
+
+def test_none_leaves_friction_error_outside_band(results):
+    """Without compensation friction leaves a steady error outside one count."""
+    for scenario in SCENARIOS:
+        final = abs(results[(scenario, "none")]["final_error_um"])
+        assert final > BAND_UM, (scenario, final)
+
+
+@pytest.mark.parametrize("mode", ["linear", "injected"])
+def test_compensation_ends_in_band_without_limit_cycle(results, mode):
+    """Linear and injected end within one count with no limit cycle."""
+    for scenario in SCENARIOS:
+        m = results[(scenario, mode)]
+        assert abs(m["final_error_um"]) <= BAND_UM, (scenario, m)
+        assert m["residual_um"] <= BAND_UM, (scenario, m)
+        assert m["settle_time_ms"] is not None, (scenario, m)
+
+
+@pytest.mark.parametrize("scenario", ["reversal", "disturbance"])
+def test_injected_beats_linear_on_peak_and_iae(results, scenario):
+    """Injected has lower peak and IAE than linear at the reversal and the load step."""
+    lin, inj = results[(scenario, "linear")], results[(scenario, "injected")]
+    print(f"{scenario}: settle linear {lin['settle_time_ms']} ms, injected "
+          f"{inj['settle_time_ms']} ms")
+    assert inj["peak_error_um"] < lin["peak_error_um"]
+    assert inj["iae_um_ms"] < lin["iae_um_ms"]
+
+
+def test_reduced_disturbance_bandwidth_hurts_linear_not_injected(setup):
+    """Adapted M_S+-; scale 0.5 (figs. 17-18): linear degrades markedly, injected marginally."""
+    ratios = {}
+    for mode in ("linear", "injected"):
+        values = {}
+        for scale in (1.0, 0.5):
+            learner = setup.build_controller("injected", scale)
+            adapt(setup, learner, 6)
+            controller = setup.build_controller(mode, scale)
+            controller.friction_model.ms_pos = learner.friction_model.ms_pos
+            controller.friction_model.ms_neg = learner.friction_model.ms_neg
+            values[scale] = _run(setup, "reversal", mode, controller=controller)[0]
+        ratios[mode] = {k: values[0.5][k] / values[1.0][k]
+                        for k in ("iae_um_ms", "settle_time_ms")}
+    print("scale 0.5 / 1.0 ratios:", ratios)
+    assert ratios["linear"]["iae_um_ms"] > 1.2
+    assert ratios["linear"]["settle_time_ms"] > 1.5
+    assert 0.9 < ratios["injected"]["iae_um_ms"] < 1.1
+    assert 0.9 < ratios["injected"]["settle_time_ms"] < 1.1
+
+
+def _reversal_shape(data, event):
+    """Peak, undershoot (excursion past zero after the peak) and fall time to the band."""
+    t, e = data["time"], data["error"] * 1e6
+    window = (t >= event) & (t <= event + 0.15)
+    tw, ew = t[window], e[window]
+    ip = int(np.argmax(np.abs(ew)))
+    after = ew[ip:] * np.sign(ew[ip])
+    undershoot = max(0.0, -after.min())
+    inside = np.flatnonzero(np.abs(after) <= 1.25)
+    return abs(ew[ip]), undershoot, (tw[ip + inside[0]] - tw[ip]) * 1e3
+
+
+def test_feedforward_against_injected_as_our_plant_shows(setup):
+    """Paper (figs. 20, 22): feedforward falls faster but undershoots more than injected.
+
+    Our plant shows neither: with K_d much larger than 1/K_amp the injected kick reconstructs
+    the friction step faster, so feedforward has the larger peak, the longer fall time and the
+    smaller undershoot. This test pins that finding (see README, 'What we reproduce').
+    """
+    profile = setup.profile("reversal")
+    event = profile.events["reversal"]
+    shapes = {m: _reversal_shape(_run(setup, "reversal", m)[1], event)
+              for m in ("injected", "feedforward")}
+    print("reversal (peak um, undershoot um, fall ms):", shapes)
+    inj, ff = shapes["injected"], shapes["feedforward"]
+    assert ff[0] > inj[0]
+    assert ff[2] > inj[2]
+    assert ff[1] <= inj[1]
+
+
+def _plant_friction_near_zero(setup):
+    f = setup.plant.friction_levels()
+    return f["coulomb_pos"], -f["coulomb_neg"]
+
+
+@pytest.mark.parametrize("factor", [0.5, 1.5])
+def test_adaptation_converges_to_sliding_friction_near_zero_velocity(setup, factor):
+    """The rule adds the mean x_ed = F - M_S while sliding slowly, so M_S -> F(v -> 0) = M_C."""
+    controller = setup.build_controller("injected")
+    fm = controller.friction_model
+    fm.ms_pos, fm.ms_neg = fm.params.ms_pos_init * factor, fm.params.ms_neg_init * factor
+    history = []
+    for _ in range(4):
+        adapt(setup, controller, 1)
+        history.append((fm.ms_pos, fm.ms_neg))
+    target_pos, target_neg = _plant_friction_near_zero(setup)
+    print("M_S+- per cycle:", history, "targets", target_pos, target_neg)
+    for ms_pos, ms_neg in history[2:]:
+        assert abs(ms_pos - target_pos) < 0.1 * abs(target_pos)
+        assert abs(ms_neg - target_neg) < 0.1 * abs(target_neg)
+    assert fm.updates == 8     # one update per direction and cycle
+    settled = history[-1]
+    fm.adapt = False
+    run(setup.plant, controller, setup.profile("reversal"))
+    assert (fm.ms_pos, fm.ms_neg) == settled
+
+
+def test_enable_off_zeroes_output_and_stops_adaptation(setup):
+    """With enable off the model output is zero and nothing adapts."""
+    controller = setup.build_controller("injected")
+    fm = controller.friction_model
+    fm.enable, fm.adapt = False, True
+    data = run(setup.plant, controller, setup.profile("reversal"))
+    assert np.all(data["m_frs"] == 0.0)
+    assert (fm.ms_pos, fm.ms_neg) == (fm.params.ms_pos_init, fm.params.ms_neg_init)
+
+
+ROBUSTNESS = [("motor.inertia", "motor_inertia"), ("screw.inertia", "screw_inertia"),
+              ("coupling.stiffness", "stiffness"), ("friction", None)]
+
+
+def _mismatched_plant(base, name, field, factor):
+    if field is None:
+        keys = ("coulomb_pos", "coulomb_neg", "breakaway_pos", "breakaway_neg", "viscous")
+        return base.replace(**{f"friction.{k}": getattr(base, k) * factor for k in keys})
+    return base.replace(**{name: getattr(base, field) * factor})
+
+
+@pytest.mark.parametrize("factor", [0.7, 1.3])
+@pytest.mark.parametrize("name,field", ROBUSTNESS)
+def test_robust_to_plant_30_percent_off_design(setup, name, field, factor):
+    """Every mode stays stable (bounded); injected still beats linear at the reversal.
+
+    Linear ends without a limit cycle. The relay of the friction model at standstill (sign of
+    a one-count error) can sustain a bounded limit cycle in injected/feedforward/switched for
+    some mismatches; the residuals are printed and reported in the README, not asserted.
+    """
+    plant = _mismatched_plant(setup.plant, name, field, factor)
+    peaks, residuals = {}, {}
+    for mode in ("none", "linear", "injected", "feedforward", "switched"):
+        m, data = _run(setup, "reversal", mode, plant=plant)
+        error = np.abs(data["error"])
+        assert np.all(np.isfinite(data["u_servo"])) and np.max(np.abs(data["u_servo"])) <= 10.0
+        assert error.max() < 60e-6, (mode, error.max())          # bounded: stable
+        peaks[mode], residuals[mode] = m["peak_error_um"], m["residual_um"]
+    print(name, factor, "peaks", peaks, "residuals", residuals)
+    assert residuals["linear"] <= BAND_UM
+    assert peaks["injected"] < peaks["linear"], peaks
+
+
+def test_switched_is_injected_in_motion_and_feedforward_at_standstill(setup):
+    """Switched equals injected during motion and feedforward at standstill."""
+    profile = setup.profile("reversal")
+    end = int(round(profile.events["end"] / setup.plant.sample_period))
+    start = int(round(profile.events["start"] / setup.plant.sample_period))
+    _, sw = _run(setup, "reversal", "switched")
+    _, inj = _run(setup, "reversal", "injected")
+    # Before the motion both are at rest with zero error; during it switched is injected.
+    np.testing.assert_array_equal(sw["u_servo"][start + 1:end], inj["u_servo"][start + 1:end])
+    _, sw_d = _run(setup, "disturbance", "switched")
+    _, ff_d = _run(setup, "disturbance", "feedforward")
+    np.testing.assert_array_equal(sw_d["u_servo"], ff_d["u_servo"])
+
+
+@pytest.mark.parametrize("old,new", [("linear", "injected"), ("injected", "linear"),
+                                     ("injected", "feedforward"), ("feedforward", "linear"),
+                                     ("none", "linear"), ("linear", "switched")])
+def test_mode_switch_mid_run_is_bumpless(setup, old, new):
+    """Switching during the cruise: u continues as the new law implies, without a kick."""
+    profile = setup.profile("reversal")
+    ts = setup.plant.sample_period
+    k_switch = int(round((profile.events["cruise_start"] + 0.05) / ts))
+    controller = setup.build_controller(old)
+    reference = setup.build_controller(old)
+    def switch_at(k):
+        if k == k_switch:
+            controller.set_compensation(new)
+        return False        # never drop a measurement: the hook only switches the mode
+
+    data = run(setup.plant, controller, profile, drop=switch_at)
+    ref = run(setup.plant, reference, profile)
+    du = np.abs(np.diff(data["u_servo"]))
+    typical = np.abs(np.diff(ref["u_servo"][k_switch - 20:k_switch]))
+    # The step at the switch is no larger than the loop's own sample-to-sample variation.
+    assert du[k_switch - 1] <= max(3 * typical.max(), 0.05), (du[k_switch - 1], typical.max())
+    assert controller.compensation == new
+
+
+def test_deterministic(setup):
+    """Two runs of the same scenario are identical."""
+    _, a = _run(setup, "reversal", "switched")
+    _, b = _run(setup, "reversal", "switched")
+    for key in a:
+        np.testing.assert_array_equal(a[key], b[key])
