@@ -222,6 +222,11 @@ class PlantSimulator:
                 return
             start = 0.0
             if self._event_value(self.x) <= 0.0:
+                if self.mode == STICK:
+                    # Already at or beyond a break-away torque (a load-force step, a state set
+                    # from outside): break away now, not after holding the screw a moment.
+                    self._transition(self.x)
+                    continue
                 # Just broke away (velocity exactly zero): search after the first instant.
                 start = min(1e-9, left / 2)
                 if self._event_value(mode.propagate(self.x, inputs, start)) <= 0.0:
@@ -240,8 +245,10 @@ class PlantSimulator:
         torque = self._net_torque(x)
         bp, bn = self.friction.breakaway_pos, self.friction.breakaway_neg
         if self.mode == STICK:
-            # Break-away: the root lies on the threshold, to within the root tolerance.
-            self.mode, self.direction = SLIP, (1 if abs(torque - bp) < abs(torque - bn) else -1)
+            # Break-away towards the threshold the torque is at or beyond (the root lies on it,
+            # to within the root tolerance); with no static friction (bp = bn = 0) that is the
+            # torque's sign.
+            self.mode, self.direction = SLIP, (1 if torque - bp >= bn - torque else -1)
         else:
             x[4] = 0.0
             torque = self._net_torque(x)
