@@ -15,11 +15,18 @@ Timing modes
 stamp equals that sample's stamp, step once with it, publish sample k + 1. The loop is driven by
 the command callback; a steady-clock timer of ``lockstep_timeout`` (s of wall time) is the
 watchdog: when it fires the plant holds the last command, steps and counts a lockstep miss.
-Commands with another stamp are counted late and ignored. This reproduces the offline
-``scenario.run`` sample by sample. ``realtime``: a steady-clock timer at the sample period
-steps the plant with zero-order hold on the latest command; a command whose stamp is not the
-latest sample's is counted late (it is still applied if newer than the held one), a sample
-stepped without its own command counts as a deadline miss.
+Commands with another stamp are counted late and ignored, a re-sent answer to the sample just
+stepped counts as a duplicate. Start-up handshake: until the first command after start or
+reset arrives there is nothing to hold, and the first sample may have gone out before the
+other side's endpoints had matched (DDS discovery is asynchronous), so the plant offers sample
+0 again every 0.1 s (``reoffers``) instead of stepping; the reference generator and the
+controller answer a repeated stamp with the same reference / command without stepping twice.
+Lockstep reproduces the offline ``scenario.run`` sample by sample.
+
+``realtime``: a steady-clock timer at the sample period steps the plant with zero-order hold
+on the latest command; a command whose stamp is not the latest sample's is counted late (it is
+still applied if newer than the held one), a sample stepped without its own command counts as
+a deadline miss.
 
 The plant advances only when started: with ``autostart`` (default true) as soon as the loop is
 closed (a ``command`` publisher and a ``measurement`` subscriber are matched; in ``realtime``
@@ -98,6 +105,7 @@ CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                        durability=DurabilityPolicy.VOLATILE)
 STATE_PERIOD = 0.5      # s wall time between plant_state messages
 AUTOSTART_POLL = 0.05   # s wall time between checks whether the loop is closed
+REOFFER_PERIOD = 0.1    # s wall time between offers of the first sample until it is answered
 STEP_TIME_TOLERANCE = 1e-12  # s, as scenario.load_force_of: the step lands on its sample
 NAN = float("nan")
 
@@ -249,7 +257,8 @@ class PlantSimNode(Node):
         self._pub_state = self.create_publisher(DiagnosticArray, "plant_state", STATE_QOS)
         self._pub_clock = (self.create_publisher(ClockMsg, "/clock", CLOCK_QOS)
                            if get("publish_clock").value else None)
-        self.create_subscription(JointState, "command", self._on_command, LOOP_QOS)
+        self._sub_command = self.create_subscription(JointState, "command", self._on_command,
+                                                     LOOP_QOS)
         self.create_service(Trigger, "~/start", self._on_start)
         self.create_service(Trigger, "~/reset", self._on_reset)
         self.add_on_set_parameters_callback(self._on_set_parameters)
@@ -305,7 +314,7 @@ class PlantSimNode(Node):
             elif parameter.name == "disturbance.step_time":
                 self.step_time = float(parameter.value)
             elif parameter.name == "lockstep_timeout" and self._watchdog is not None:
-                self._arm_watchdog(float(parameter.value))
+                self._arm_watchdog(self._watchdog_period(float(parameter.value)))
         return SetParametersResult(successful=True)
 
     # -- loop -------------------------------------------------------------------------------
@@ -319,6 +328,9 @@ class PlantSimNode(Node):
         self.deadline_misses = 0
         self.late_commands = 0
         self.invalid_commands = 0
+        self.duplicate_commands = 0
+        self.reoffers = 0
+        self._closed = False    # lockstep: the loop has answered a sample since start / reset
         self.watchdog = "idle"
         self.u_held = 0.0
         self.u_stamp_ns = -1
@@ -362,7 +374,9 @@ class PlantSimNode(Node):
         if self.running:
             self._autostart_timer.cancel()
             return
-        if self.count_publishers(self.resolve_topic_name("command")) > 0 \
+        # Matched endpoints (not just the graph): the measurement will be delivered and the
+        # command accepted.
+        if self._sub_command.get_publisher_count() > 0 \
                 and self._pub_measurement.get_subscription_count() > 0:
             self._autostart_timer.cancel()
             self._start()
@@ -373,12 +387,18 @@ class PlantSimNode(Node):
         self._rate_mark = (time.monotonic(), self.sim.samples)
         self._publish_sample()
         if self.timing_mode == "lockstep":
-            self._arm_watchdog(float(self.get_parameter("lockstep_timeout").value))
+            self._arm_watchdog(self._watchdog_period())
         else:
             self._ticker = self.create_timer(self.params.sample_period, self._on_tick,
                                              clock=self._steady)
         self.get_logger().info(f"started at sample {self.sim.samples} ({self.timing_mode})")
         self._publish_state()
+
+    def _watchdog_period(self, timeout: float | None = None) -> float:
+        """Lockstep timeout, or the shorter re-offer period while the loop is not closed."""
+        if timeout is None:
+            timeout = float(self.get_parameter("lockstep_timeout").value)
+        return timeout if self._closed else min(REOFFER_PERIOD, timeout)
 
     def _arm_watchdog(self, timeout: float) -> None:
         if self._watchdog is not None:
@@ -407,6 +427,9 @@ class PlantSimNode(Node):
         u = self._command_value(msg)
         if u is None:
             return
+        if ns == self.u_stamp_ns:
+            self.duplicate_commands += 1     # an answer re-sent for a re-offered sample
+            return
         if not self.running or ns != self.stamp_ns or self._answered:
             self.late_commands += 1
             if self.late_commands == 1 or self.late_commands % 1000 == 0:
@@ -421,11 +444,24 @@ class PlantSimNode(Node):
         self._answered = True
         if self.timing_mode == "lockstep":
             self.watchdog = "ok"
-            self._watchdog.reset()
+            if self._closed:
+                self._watchdog.reset()
+            else:
+                self._closed = True
+                self._arm_watchdog(self._watchdog_period())
             self._advance()
 
     def _on_timeout(self) -> None:
         if not self.running or self.timing_mode != "lockstep":
+            return
+        if not self._closed:
+            # Start-up handshake: until the first answer nothing is held yet, and the sample
+            # may have gone out before the controller's endpoints were matched: offer it again.
+            self.reoffers += 1
+            if self.reoffers == 1 or self.reoffers % 50 == 0:
+                self.get_logger().info(f"no answer to sample {self.sim.samples} yet; "
+                                       f"offering it again ({self.reoffers})")
+            self._publish_sample()
             return
         self.lockstep_misses += 1
         self.watchdog = "timeout, holding the last command"
@@ -470,7 +506,7 @@ class PlantSimNode(Node):
             self.watchdog = "ok"
             self._publish_sample()
             if self._watchdog is not None:
-                self._watchdog.reset()
+                self._arm_watchdog(self._watchdog_period())
         response.success = True
         response.message = (f"reset to rest at sample 0, t = 0 (clock restarted); was {before}"
                             f"{'; running' if self.running else '; waiting for ~/start'}")
@@ -505,6 +541,8 @@ class PlantSimNode(Node):
                 _kv("deadline_misses", self.deadline_misses),
                 _kv("late_commands", self.late_commands),
                 _kv("invalid_commands", self.invalid_commands),
+                _kv("duplicate_commands", self.duplicate_commands),
+                _kv("reoffers", self.reoffers),
                 _kv("watchdog", self.watchdog),
                 _kv("u_held", self.u_held),
                 _kv("load_force", self.sim.load_force),
@@ -523,11 +561,16 @@ def main(args=None) -> int:
     try:
         node = PlantSimNode()
         rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
     except (PlantNodeError, InvalidParameterTypeException, InvalidParameterValueException) as exc:
         rclpy.logging.get_logger(NODE_NAME).error(f"cannot start: {exc}")
         code = 1
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except Exception:
+        if rclpy.ok():
+            raise
+        # A signal shut the context down inside a callback (e.g. "publisher's context is
+        # invalid"): that is the requested shutdown, not an error.
     finally:
         if node is not None:
             node.destroy_node()

@@ -1,0 +1,451 @@
+"""``controller`` node: the LQG controller with friction compensation on the ROS graph.
+
+A thin adapter over :class:`emps_control.controller.Controller`, built exactly as
+``scenario.Setup.build_controller`` builds it (design model from ``design_model_file`` or
+``config/plant.yaml``). For every sample it pairs the ``measurement`` and the ``reference`` with
+the same stamp (whichever arrives second triggers the step), calls ``Controller.step`` with the
+tacho motor velocity, the encoder carriage position and the reference of exactly that stamp
+(jerk rebuilt as ``(a1 - a0) / Ts`` from the two reference points, as
+:attr:`ReferenceSample.jerk` is defined), and publishes ``command`` (name ``[motor]``, effort
+``[u_servo V]``, the measurement's stamp) and ``controller_state``. A measurement whose values
+are NaN or missing gives a prediction-only step (``Controller.step(None, None, ref)``).
+Samples are processed in stamp order; a pair older than the last step is dropped (counted);
+a repeated measurement of the sample just stepped (the plant re-offering its first sample) is
+answered with the same command again, without stepping twice. A
+measurement stamp that goes back (plant ``~/reset``) resets the observer and the friction
+model's filter (adapted ``M_S+-`` kept), so the next run starts like a fresh offline run.
+
+Topics and QoS: ``measurement``, ``reference`` (in) and ``command`` (out) reliable, keep last
+10, volatile (lockstep must lose nothing); ``controller_state`` (diagnostic_msgs/
+DiagnosticArray, one status per sample; KeyValues x_ed, m_frs, ms_pos, ms_neg, position_error,
+u_servo, compensation = the chosen strategy, structure = the basic strategy active this
+sample, enable, adapt, ...; floats as ``repr``) reliable, keep last 100, volatile.
+
+Parameters (``controller`` section of ``config/controller.yaml``, defaults read from it):
+``compensation`` switches bumplessly from the next sample (``Controller.set_compensation``);
+``disturbance_bandwidth_scale`` redesigns the observer and swaps the design in keeping the
+observer state (``Controller.set_design``; the ~30 ms redesign blocks one sample);
+``friction_model.*`` update the friction model (``ms_*_init`` apply at the next
+``~/reset_friction_model``; ``enable`` / ``adapt`` are the model's inputs, also set by the
+services); ``sample_period``, ``design_model_file``, ``lqr.*``, ``lqe.*`` and
+``friction_model.adaptation_time_constant`` are read-only. Bad values are rejected with the
+core's reason and the value stays as it was.
+
+Services: ``~/set_enable`` and ``~/set_adapt`` (std_srvs/SetBool, the message says what changed,
+e.g. ``adapt: false -> true``), ``~/reset_friction_model`` (std_srvs/Trigger: ``M_S+-`` back to
+their initial values, adaptation filter cleared).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    IntegerRange,
+    ParameterDescriptor,
+    SetParametersResult,
+)
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from std_srvs.srv import SetBool, Trigger
+from trajectory_msgs.msg import JointTrajectory
+
+from emps_control import compensation as comp
+from emps_control.config import load_config
+from emps_control.design import DesignError, DesignSettings, design
+from emps_control.friction_model import FrictionModelError, FrictionModelParams
+from emps_control.reference import ReferenceSample
+from emps_control.scenario import Setup
+from emps_plant_sim.params import PlantParamError, load_plant_params
+
+NODE_NAME = "controller"
+CONFIG = "controller"
+LOOP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                      reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+TRACE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+                       reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.VOLATILE)
+MAX_PENDING = 100   # unpaired measurements / references kept (older ones are dropped)
+
+
+class ControllerNodeError(RuntimeError):
+    """The node cannot start with these parameters; the message is meant for the user."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Spec:
+    """How one parameter is declared: meaning with unit, range, whether it needs a restart."""
+
+    description: str
+    low: float | None = None
+    high: float | None = None
+    read_only: bool = True
+    constraints: str = ""
+
+
+def _lqr(what: str) -> Spec:
+    return Spec(f"LQR (Bryson) tolerance of the {what}", 0.0, 1.0e6)
+
+
+def _lqe(what: str) -> Spec:
+    return Spec(f"LQE noise standard deviation per sample: {what}", 0.0, 1.0e6)
+
+
+PARAMETERS = {
+    "sample_period": Spec("Controller sample period; must equal the plant's (s)", 1e-6, 1.0),
+    "compensation": Spec("Friction compensation strategy; switches bumplessly at the next "
+                         "sample (-)", read_only=False,
+                         constraints="one of: " + ", ".join(comp.NAMES)),
+    "disturbance_bandwidth_scale": Spec(
+        "Multiplies the observer's disturbance-mode continuous-time pole; a change redesigns "
+        "the observer and keeps its state (-)", 0.01, 20.0, read_only=False),
+    "design_model_file": Spec("Plant parameter file of the design model; empty = "
+                              "config/plant.yaml (path)"),
+    "lqr.position_tolerance": _lqr("carriage position error (m)"),
+    "lqr.twist_tolerance": _lqr("coupling twist (rad)"),
+    "lqr.motor_velocity_tolerance": _lqr("motor velocity (rad/s)"),
+    "lqr.screw_velocity_tolerance": _lqr("screw velocity (rad/s)"),
+    "lqr.torque_tolerance": _lqr("motor torque (N m)"),
+    "lqr.control_tolerance": _lqr("servo voltage (V)"),
+    "lqe.motor_torque_noise": _lqe("current-loop torque ripple (N m)"),
+    "lqe.load_torque_noise": _lqe("unmodelled load torque (N m)"),
+    "lqe.disturbance_noise": _lqe("rate of change of the friction disturbance (N m/s)"),
+    "lqe.tacho_noise": _lqe("tacho ripple and noise (rad/s)"),
+    "lqe.encoder_noise": _lqe("encoder quantisation (m)"),
+    "friction_model.ms_pos_init": Spec("Initial break-away torque M_S+, >= 0; applies at the "
+                                       "next ~/reset_friction_model (N m)", 0.0, 10.0,
+                                       read_only=False),
+    "friction_model.ms_neg_init": Spec("Initial break-away torque M_S-, <= 0; applies at the "
+                                       "next ~/reset_friction_model (N m)", -10.0, 0.0,
+                                       read_only=False),
+    "friction_model.deadband_counts": Spec("|position error| of at most this many encoder "
+                                           "counts gives M_frs = 0 at standstill (counts)",
+                                           0, 1000, read_only=False),
+    "friction_model.adaptation_window": Spec("|reference velocity| below which adaptation may "
+                                             "run (m/s)", 0.0, 10.0, read_only=False),
+    "friction_model.adaptation_time_constant": Spec("Lag filter that averages x_ed during "
+                                                    "deceleration (s)", 0.0, 100.0),
+    "friction_model.enable": Spec("Friction model input enable; false zeroes M_frs (bool)",
+                                  read_only=False),
+    "friction_model.adapt": Spec("Friction model input adapt: adapt M_S+- (bool)",
+                                 read_only=False),
+}
+
+
+def ns_of(stamp) -> int:
+    """Return the nanoseconds of a ``builtin_interfaces/Time``."""
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def _kv(key: str, value) -> KeyValue:
+    if isinstance(value, bool):
+        text = "true" if value else "false"
+    elif isinstance(value, float):
+        text = repr(value)
+    else:
+        text = str(value)
+    return KeyValue(key=key, value=text)
+
+
+def _bool(value: bool) -> str:
+    return "true" if value else "false"
+
+
+def _value(values, names, name: str, default_index: int) -> float | None:
+    """``values[index of name]`` (by position when unnamed) if finite, else None."""
+    index = default_index
+    if names:
+        try:
+            index = names.index(name)
+        except ValueError:
+            return None
+    if index < len(values) and math.isfinite(values[index]):
+        return float(values[index])
+    return None
+
+
+class ControllerNode(Node):
+    """Step the controller once per paired measurement and reference."""
+
+    def __init__(self, **kwargs):
+        super().__init__(NODE_NAME, **kwargs)
+        self._declare_parameters()
+        self._flat = {name: self.get_parameter(name).value for name in self._names}
+        model_file = self._flat.get("design_model_file") or None
+        try:
+            model = load_plant_params([model_file] if model_file else [])
+            self._setup = Setup(plant=model, model=model, controller=self._flat, reference={})
+            self.controller = self._setup.build_controller()
+        except (PlantParamError, DesignError, FrictionModelError, ValueError, OSError) as exc:
+            raise ControllerNodeError(str(exc)) from None
+        self.friction_model = self.controller.friction_model
+        self._meas: dict = {}     # stamp ns -> (motor velocity, carriage position, stamp)
+        self._refs: dict = {}     # stamp ns -> ReferenceSample
+        self._last_meas_ns: int | None = None
+        self._last_step_ns: int | None = None
+        self._resync_ns: int | None = None
+        self._last_command: JointState | None = None
+        self.samples = 0
+        self.dropped = 0
+        self.resets = 0
+
+        self._pub_command = self.create_publisher(JointState, "command", LOOP_QOS)
+        self._pub_state = self.create_publisher(DiagnosticArray, "controller_state", TRACE_QOS)
+        self.create_subscription(JointState, "measurement", self._on_measurement, LOOP_QOS)
+        self.create_subscription(JointTrajectory, "reference", self._on_reference, LOOP_QOS)
+        self.create_service(SetBool, "~/set_enable", self._on_set_enable)
+        self.create_service(SetBool, "~/set_adapt", self._on_set_adapt)
+        self.create_service(Trigger, "~/reset_friction_model", self._on_reset_friction_model)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        d = self.controller.design
+        self.get_logger().info(
+            f"ready: compensation {self.controller.compensation}, Ts = {d.sample_period:g} s, "
+            f"disturbance mode {d.disturbance_bandwidth_hz():.3g} Hz, design model "
+            f"{model_file or 'config/plant.yaml'}")
+
+    # -- parameters -------------------------------------------------------------------------
+
+    def _declare_parameters(self) -> None:
+        defaults = load_config(CONFIG, NODE_NAME)
+        self._names = list(defaults)
+        for name, default in defaults.items():
+            spec = PARAMETERS.get(name, Spec(f"see config/{CONFIG}.yaml"))
+            descriptor = ParameterDescriptor(description=spec.description,
+                                             read_only=spec.read_only,
+                                             additional_constraints=spec.constraints)
+            if spec.low is not None and not isinstance(default, bool):
+                if isinstance(spec.low, int):
+                    descriptor.integer_range = [IntegerRange(
+                        from_value=spec.low, to_value=int(spec.high), step=0)]
+                else:
+                    if isinstance(default, int):
+                        default = float(default)
+                    descriptor.floating_point_range = [FloatingPointRange(
+                        from_value=spec.low, to_value=spec.high, step=0.0)]
+            self.declare_parameter(name, default, descriptor)
+
+    def _on_set_parameters(self, parameters) -> SetParametersResult:
+        """Validate all changes with the core, then apply them together (or none)."""
+        flat = dict(self._flat)
+        flat.update({p.name: p.value for p in parameters})
+        changed = {p.name for p in parameters}
+        new_design = new_fm = None
+        try:
+            if "compensation" in changed:
+                comp.create(flat["compensation"])
+            if "disturbance_bandwidth_scale" in changed:
+                if not math.isfinite(flat["disturbance_bandwidth_scale"]):
+                    raise DesignError("disturbance_bandwidth_scale must be finite")
+                new_design = design(self._setup.model, DesignSettings.from_dict(flat))
+            if any(name.startswith("friction_model.") for name in changed):
+                new_fm = FrictionModelParams.from_dict(flat)
+        except (ValueError, ArithmeticError, DesignError, FrictionModelError) as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        except Exception as exc:  # a numerical failure of the redesign must not kill the node
+            return SetParametersResult(successful=False, reason=f"{type(exc).__name__}: {exc}")
+        fm = self.friction_model
+        if "compensation" in changed:
+            self.controller.set_compensation(flat["compensation"])
+        if new_design is not None:
+            self.controller.set_design(new_design)
+            self.get_logger().info(
+                f"observer redesigned: disturbance_bandwidth_scale "
+                f"{flat['disturbance_bandwidth_scale']:g}, disturbance mode "
+                f"{new_design.disturbance_bandwidth_hz():.3g} Hz")
+        if new_fm is not None:
+            fm.params = new_fm
+            fm.enable, fm.adapt = new_fm.enable, new_fm.adapt
+        self._flat = flat
+        return SetParametersResult(successful=True)
+
+    # -- loop -------------------------------------------------------------------------------
+
+    def _on_measurement(self, msg: JointState) -> None:
+        ns = ns_of(msg.header.stamp)
+        if self._last_meas_ns is not None and ns < self._last_meas_ns:
+            self._plant_reset(ns)
+        self._last_meas_ns = ns
+        if ns == self._last_step_ns:
+            # A re-offered sample (the plant's start-up handshake): the same answer again.
+            if self._last_command is not None:
+                self._pub_command.publish(self._last_command)
+            return
+        names = list(msg.name)
+        self._meas[ns] = (_value(msg.velocity, names, "motor", 0),
+                          _value(msg.position, names, "carriage", 1), msg.header.stamp)
+        self._try_step(ns)
+
+    def _on_reference(self, msg: JointTrajectory) -> None:
+        ns = ns_of(msg.header.stamp)
+        if self._resync_ns is not None:
+            if ns != self._resync_ns:
+                return      # published for the plant's run before its reset
+            self._resync_ns = None
+        if self._last_step_ns is not None and ns <= self._last_step_ns:
+            return          # a repeated reference of a sample already stepped
+        ref = self._parse_reference(msg)
+        if ref is None:
+            self.dropped += 1
+            return
+        self._refs[ns] = ref
+        self._try_step(ns)
+
+    def _parse_reference(self, msg: JointTrajectory) -> ReferenceSample | None:
+        names = list(msg.joint_names)
+        index = names.index("carriage") if "carriage" in names else (0 if not names else -1)
+        try:
+            p0, p1 = msg.points[0], msg.points[1] if len(msg.points) > 1 else None
+            position = p0.positions[index]
+            velocity = p0.velocities[index]
+            acceleration = p0.accelerations[index]
+            jerk = 0.0
+            if p1 is not None:
+                dt = ((p1.time_from_start.sec - p0.time_from_start.sec) * 1_000_000_000
+                      + p1.time_from_start.nanosec - p0.time_from_start.nanosec) / 1e9
+                jerk = (p1.accelerations[index] - acceleration) / dt
+        except (IndexError, ZeroDivisionError):
+            position = math.nan
+        ref = ReferenceSample(float(position), float(velocity), float(acceleration), float(jerk)) \
+            if math.isfinite(position) else None
+        if ref is None or not all(math.isfinite(v) for v in ref):
+            self.get_logger().warning("invalid reference (need joint 'carriage', two points with "
+                                      "finite positions, velocities, accelerations)",
+                                      throttle_duration_sec=5.0)
+            return None
+        return ref
+
+    def _plant_reset(self, ns: int) -> None:
+        """Start over: the measurement stamp went back, a new plant run begins at ``ns``."""
+        self.resets += 1
+        self.controller.reset()
+        self._meas.clear()
+        ref = self._refs.get(ns)
+        self._refs.clear()
+        if ref is None:
+            self._resync_ns = ns      # drop references of the old run until this one's arrives
+        else:
+            self._refs[ns] = ref
+        self._last_step_ns = None
+        self._last_command = None
+        self.get_logger().info(f"measurement time went back to {ns * 1e-9:.6f} s (plant reset): "
+                               "observer and friction filter reset, adapted M_S+- kept")
+
+    def _try_step(self, ns: int) -> None:
+        if ns not in self._meas or ns not in self._refs:
+            for pending in (self._meas, self._refs):
+                while len(pending) > MAX_PENDING:
+                    del pending[min(pending)]
+                    self.dropped += 1
+            return
+        motor_velocity, carriage_position, stamp = self._meas.pop(ns)
+        ref = self._refs.pop(ns)
+        for pending in (self._meas, self._refs):
+            for old in [s for s in pending if s < ns]:
+                del pending[old]
+                self.dropped += 1
+        if self._last_step_ns is not None and ns <= self._last_step_ns:
+            self.dropped += 1
+            return
+        self._last_step_ns = ns
+        if motor_velocity is None or carriage_position is None:
+            motor_velocity = carriage_position = None
+        out = self.controller.step(motor_velocity, carriage_position, ref)
+        self.samples += 1
+        command = JointState(name=["motor"], effort=[out.u_servo])
+        command.header.stamp = stamp
+        self._pub_command.publish(command)
+        self._last_command = command
+        self._publish_state(stamp, out)
+
+    def _publish_state(self, stamp, out) -> None:
+        fm = self.friction_model
+        status = DiagnosticStatus(
+            level=DiagnosticStatus.OK, name=self.get_fully_qualified_name(),
+            hardware_id="emps_control", message=self.controller.compensation,
+            values=[
+                _kv("x_ed", out.x_ed),
+                _kv("m_frs", out.m_frs),
+                _kv("ms_pos", float(fm.ms_pos)),
+                _kv("ms_neg", float(fm.ms_neg)),
+                _kv("position_error", out.position_error),
+                _kv("u_servo", out.u_servo),
+                _kv("compensation", self.controller.compensation),
+                _kv("structure", out.structure),
+                _kv("enable", bool(fm.enable)),
+                _kv("adapt", bool(fm.adapt)),
+                _kv("adaptation_updates", fm.updates),
+                _kv("disturbance_bandwidth_scale",
+                    float(self._flat["disturbance_bandwidth_scale"])),
+                _kv("samples", self.samples),
+                _kv("dropped", self.dropped),
+            ])
+        msg = DiagnosticArray(status=[status])
+        msg.header.stamp = stamp
+        self._pub_state.publish(msg)
+
+    # -- services ---------------------------------------------------------------------------
+
+    def _set_flag(self, name: str, value: bool, response):
+        key = f"friction_model.{name}"
+        before = bool(getattr(self.friction_model, name))
+        result = self.set_parameters([Parameter(key, Parameter.Type.BOOL, bool(value))])[0]
+        after = bool(getattr(self.friction_model, name))
+        response.success = result.successful
+        response.message = (f"{name}: {_bool(before)} -> {_bool(after)}" if result.successful
+                            else f"{name} unchanged ({_bool(before)}): {result.reason}")
+        self.get_logger().info(response.message)
+        return response
+
+    def _on_set_enable(self, request: SetBool.Request, response: SetBool.Response):
+        return self._set_flag("enable", request.data, response)
+
+    def _on_set_adapt(self, request: SetBool.Request, response: SetBool.Response):
+        return self._set_flag("adapt", request.data, response)
+
+    def _on_reset_friction_model(self, request: Trigger.Request, response: Trigger.Response):
+        fm = self.friction_model
+        before = (fm.ms_pos, fm.ms_neg)
+        fm.reset(keep_adapted=False)
+        response.success = True
+        response.message = (f"M_S+ {before[0]!r} -> {fm.ms_pos!r} N m, M_S- {before[1]!r} -> "
+                            f"{fm.ms_neg!r} N m, adaptation filter cleared")
+        self.get_logger().info(response.message)
+        return response
+
+
+def main(args=None) -> int:
+    """Run the controller until Ctrl-C, SIGTERM or shutdown; return the exit code."""
+    rclpy.init(args=args)
+    node = None
+    code = 0
+    try:
+        node = ControllerNode()
+        rclpy.spin(node)
+    except (ControllerNodeError, InvalidParameterTypeException,
+            InvalidParameterValueException) as exc:
+        rclpy.logging.get_logger(NODE_NAME).error(f"cannot start: {exc}")
+        code = 1
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except Exception:
+        if rclpy.ok():
+            raise
+        # A signal shut the context down inside a callback (e.g. "publisher's context is
+        # invalid"): that is the requested shutdown, not an error.
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,319 @@
+"""``reference_generator`` node: the carriage reference for exactly the plant's sample k.
+
+A thin adapter over :func:`emps_control.reference.build_profile`. It needs no clock: for each
+``measurement`` (stamp ``t_k = k * Ts``) it publishes ``reference`` with the same stamp, so the
+controller pairs them by stamp and uses the reference of exactly ``t_k``, in lockstep and in
+realtime, with or without ``use_sim_time``. The profile time is ``(k - k_start) * Ts`` with the
+sample index k from the stamp: computed the same way as ``scenario.run`` computes ``k * Ts``,
+so a profile started at sample 0 is bit-identical to the offline run.
+
+``reference`` (trajectory_msgs/JointTrajectory): joint ``carriage``, two points, positions (m),
+velocities (m/s), accelerations (m/s^2): ``time_from_start`` 0 with the profile at ``t_k`` and
+``time_from_start`` Ts with the profile at ``t_k + Ts``. The controller rebuilds the jerk as
+``(a1 - a0) / Ts``, exactly :attr:`ReferenceSample.jerk` (the mean jerk over the coming sample).
+
+Before the profile is started the generator publishes the hold position (at rest); after it
+ends, the end position. ``~/start`` (std_srvs/Trigger) starts it at the next sample, parameter
+``autostart`` at the first measurement (and again after a plant reset, seen as the measurement
+stamp going back). State changes (idle, running, done) are logged and published on
+``profile_state`` (diagnostic_msgs/DiagnosticArray, reliable, keep last 1, transient local).
+``reference`` is reliable, keep last 10, volatile, like the other loop topics. A repeated
+measurement stamp (the plant re-offering its first sample) is answered with the same message.
+
+Parameters: the ``reference_generator`` section of ``config/reference.yaml`` (defaults read from
+that file), plus ``autostart``. A change is validated by building the profile (the reason is
+the :class:`ReferenceParamError` message); it applies at once when no profile runs, else at the
+next start. ``sample_period`` is read-only.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import rclpy
+from builtin_interfaces.msg import Duration
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+from emps_control.config import load_config
+from emps_control.reference import (
+    PROFILE_NAMES,
+    Profile,
+    ReferenceParamError,
+    ReferenceSample,
+    build_profile,
+)
+
+NODE_NAME = "reference_generator"
+CONFIG = "reference"
+LOOP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                      reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                       reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
+IDLE, RUNNING, DONE = "idle", "running", "done"
+
+
+class ReferenceNodeError(RuntimeError):
+    """The node cannot start with these parameters; the message is meant for the user."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Spec:
+    """How one parameter is declared: meaning with unit, range, whether it needs a restart."""
+
+    description: str
+    low: float | None = None
+    high: float | None = None
+    read_only: bool = False
+    constraints: str = ""
+
+
+PARAMETERS = {
+    "profile": Spec("Reference profile (-)", constraints="one of: " + ", ".join(PROFILE_NAMES)),
+    "distance": Spec("Travel; for reversal the forward travel up to the velocity sign change "
+                     "(m)", 0.0, 10.0),
+    "peak_velocity": Spec("Cruise speed of the carriage (m/s)", 0.0, 10.0),
+    "peak_acceleration": Spec("Acceleration plateau (m/s^2)", 0.0, 1000.0),
+    "jerk": Spec("Jerk bound (m/s^3)", 0.0, 1.0e6),
+    "dwell_before": Spec("Rest before the motion (s)", 0.0, 3600.0),
+    "dwell_after": Spec("Rest after the motion (s)", 0.0, 3600.0),
+    "sample_period": Spec("Control period: the reference's second point is this much later, "
+                          "and the sample index is stamp / sample_period (s)", 1e-6, 1.0,
+                          read_only=True),
+    "standstill_duration": Spec("Length of the standstill profile (s)", 0.0, 3600.0),
+    "autostart": Spec("Start the profile at the first measurement (and again after a plant "
+                      "reset) (bool)"),
+}
+NODE_DEFAULTS = {"autostart": True}
+
+
+def ns_of(stamp) -> int:
+    """Return the nanoseconds of a ``builtin_interfaces/Time``."""
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def _kv(key: str, value) -> KeyValue:
+    if isinstance(value, bool):
+        text = "true" if value else "false"
+    elif isinstance(value, float):
+        text = repr(value)
+    else:
+        text = str(value)
+    return KeyValue(key=key, value=text)
+
+
+def _point(sample: ReferenceSample, offset: float, after_ns: int) -> JointTrajectoryPoint:
+    position = sample.position + offset if offset != 0.0 else sample.position
+    return JointTrajectoryPoint(
+        positions=[position], velocities=[sample.velocity], accelerations=[sample.acceleration],
+        time_from_start=Duration(sec=after_ns // 1_000_000_000, nanosec=after_ns % 1_000_000_000))
+
+
+class ReferenceNode(Node):
+    """Answer each measurement stamp with the reference of that sample."""
+
+    def __init__(self, **kwargs):
+        super().__init__(NODE_NAME, **kwargs)
+        self._declare_parameters()
+        self._flat = {name: self.get_parameter(name).value for name in self._names}
+        try:
+            self.profile = build_profile(None, self._flat)
+        except ReferenceParamError as exc:
+            raise ReferenceNodeError(str(exc)) from None
+        self.sample_period = float(self._flat["sample_period"])
+        self.period_ns = round(self.sample_period * 1e9)
+        if abs(self.period_ns * 1e-9 - self.sample_period) > 1e-15:
+            raise ReferenceNodeError(f"sample_period {self.sample_period!r} s is not a whole "
+                                     "number of nanoseconds")
+        self.autostart = bool(self.get_parameter("autostart").value)
+        self._pending_profile: Profile | None = None
+        self.state = IDLE
+        self._start_requested = False
+        self._k_start: int | None = None
+        self._last_k: int | None = None
+        self._offset = 0.0       # profile positions are relative to where the last one ended
+        self.hold = self.profile.start_position
+        self._off_grid_warned = False
+        self._last_msg: JointTrajectory | None = None
+
+        self._pub_reference = self.create_publisher(JointTrajectory, "reference", LOOP_QOS)
+        self._pub_state = self.create_publisher(DiagnosticArray, "profile_state", STATE_QOS)
+        self.create_subscription(JointState, "measurement", self._on_measurement, LOOP_QOS)
+        self.create_service(Trigger, "~/start", self._on_start)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self._publish_state(None)
+        self.get_logger().info(f"ready: {self.profile!r}, "
+                               f"{'autostart' if self.autostart else 'waiting for ~/start'}")
+
+    # -- parameters -------------------------------------------------------------------------
+
+    def _declare_parameters(self) -> None:
+        defaults = dict(NODE_DEFAULTS)
+        defaults.update(load_config(CONFIG, NODE_NAME))
+        self._names = [name for name in defaults if name != "autostart"]
+        for name, default in defaults.items():
+            spec = PARAMETERS.get(name, Spec(f"see config/{CONFIG}.yaml"))
+            descriptor = ParameterDescriptor(description=spec.description,
+                                             read_only=spec.read_only,
+                                             additional_constraints=spec.constraints)
+            if spec.low is not None:
+                if isinstance(default, int) and not isinstance(default, bool):
+                    default = float(default)
+                descriptor.floating_point_range = [FloatingPointRange(
+                    from_value=spec.low, to_value=spec.high, step=0.0)]
+            self.declare_parameter(name, default, descriptor)
+
+    def _on_set_parameters(self, parameters) -> SetParametersResult:
+        flat = dict(self._flat)
+        autostart = self.autostart
+        for parameter in parameters:
+            if parameter.name == "autostart":
+                autostart = bool(parameter.value)
+            else:
+                flat[parameter.name] = parameter.value
+        try:
+            profile = build_profile(None, flat)
+        except ReferenceParamError as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        self.autostart = autostart
+        if flat != self._flat:
+            self._flat = flat
+            if self.state == RUNNING:
+                self._pending_profile = profile
+                self.get_logger().info(f"new profile {profile!r} applies at the next start")
+            else:
+                self.profile = profile
+                self._publish_state(None)
+        return SetParametersResult(successful=True)
+
+    # -- loop -------------------------------------------------------------------------------
+
+    def _begin(self, k: int) -> None:
+        if self._pending_profile is not None:
+            self.profile, self._pending_profile = self._pending_profile, None
+        self._start_requested = False
+        self._k_start = k
+        self._offset = self.hold - self.profile.start_position
+        self.state = RUNNING
+        self.get_logger().info(f"profile '{self.profile.name}' started at t = "
+                               f"{k * self.sample_period:.6f} s "
+                               f"(duration {self.profile.duration:.6g} s)")
+        self._publish_state(k)
+
+    def _on_measurement(self, msg: JointState) -> None:
+        ns = ns_of(msg.header.stamp)
+        k, rest = divmod(ns + self.period_ns // 2, self.period_ns)
+        if rest != self.period_ns // 2 and not self._off_grid_warned:
+            self._off_grid_warned = True
+            self.get_logger().warning(f"measurement stamp {ns} ns is not a multiple of the "
+                                      f"sample period {self.period_ns} ns; using sample {k}")
+        if self._last_k is not None and k <= self._last_k:
+            if k == self._last_k:
+                # A re-offered sample (the plant's start-up handshake): the same answer again.
+                if self._last_msg is not None:
+                    self._pub_reference.publish(self._last_msg)
+                return
+            self.get_logger().info(f"measurement time went back from sample {self._last_k} to "
+                                   f"{k}: plant reset, reference back to rest at its start")
+            self.state, self._k_start, self._offset = IDLE, None, 0.0
+            self.hold = self.profile.start_position
+            self._publish_state(k)
+        first = self._last_k is None or k < self._last_k
+        self._last_k = k
+        if self.state != RUNNING and (self._start_requested or (self.autostart and first)):
+            self._begin(k)
+        if self.state == RUNNING:
+            tau = (k - self._k_start) * self.sample_period
+            s0 = self.profile.sample(tau)
+            s1 = self.profile.sample(tau + self.sample_period)
+            offset = self._offset
+            if tau >= self.profile.duration:
+                self.state = DONE
+                self.hold = self.profile.end_position + offset
+                self.get_logger().info(
+                    f"profile '{self.profile.name}' ended at t = {k * self.sample_period:.6f} s;"
+                    f" holding {self.hold:.9g} m")
+                self._publish_state(k)
+        else:
+            s0 = s1 = ReferenceSample(self.hold, 0.0, 0.0, 0.0)
+            offset = 0.0
+        out = JointTrajectory(joint_names=["carriage"],
+                              points=[_point(s0, offset, 0), _point(s1, offset, self.period_ns)])
+        out.header.stamp = msg.header.stamp
+        self._pub_reference.publish(out)
+        self._last_msg = out
+
+    # -- services and state -----------------------------------------------------------------
+
+    def _on_start(self, request: Trigger.Request, response: Trigger.Response):
+        if self.state == RUNNING:
+            response.success = False
+            response.message = (f"profile '{self.profile.name}' is running since t = "
+                                f"{self._k_start * self.sample_period:.6f} s")
+            return response
+        self._start_requested = True
+        profile = self._pending_profile or self.profile
+        response.success = True
+        response.message = (f"profile '{profile.name}' ({profile.duration:.6g} s) starts at the "
+                            "next sample")
+        return response
+
+    def _publish_state(self, k: int | None) -> None:
+        profile = self.profile
+        start = self._k_start * self.sample_period if self._k_start is not None else math.nan
+        status = DiagnosticStatus(
+            level=DiagnosticStatus.OK, name=self.get_fully_qualified_name(),
+            hardware_id="emps_control", message=f"{self.state}: {profile.name}",
+            values=[
+                _kv("state", self.state),
+                _kv("profile", profile.name),
+                _kv("duration", profile.duration),
+                _kv("start_time", start),
+                _kv("end_time", start + profile.duration),
+                _kv("hold_position", self.hold),
+                _kv("events", {name: float(t) for name, t in profile.events.items()}),
+            ])
+        msg = DiagnosticArray(status=[status])
+        if k is not None:
+            ns = k * self.period_ns
+            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(ns, 1_000_000_000)
+        self._pub_state.publish(msg)
+
+
+def main(args=None) -> int:
+    """Run the reference generator until Ctrl-C, SIGTERM or shutdown; return the exit code."""
+    rclpy.init(args=args)
+    node = None
+    code = 0
+    try:
+        node = ReferenceNode()
+        rclpy.spin(node)
+    except (ReferenceNodeError, InvalidParameterTypeException,
+            InvalidParameterValueException) as exc:
+        rclpy.logging.get_logger(NODE_NAME).error(f"cannot start: {exc}")
+        code = 1
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except Exception:
+        if rclpy.ok():
+            raise
+        # A signal shut the context down inside a callback (e.g. "publisher's context is
+        # invalid"): that is the requested shutdown, not an error.
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,256 @@
+"""``emps_demo`` end to end: node processes, bags, metrics equal to offline, clean shutdown.
+
+The demo runs as a subprocess, as ``make demo`` runs it, in a ROS domain of its own. Its bags are
+read back with rosbags, its metrics compared with the offline ``emps_evaluate`` of the same
+scenario and mode, and ``/proc`` is scanned for node processes it may have left behind (after a
+normal end and after Ctrl-C).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import pathlib
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from emps_control import demo
+from emps_control.bag import read_bag, read_metadata
+from emps_control.evaluate import evaluate
+from emps_control.scenario import Setup
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+BIN = pathlib.Path(sys.executable).parent
+DEMO_TIMEOUT = 420.0
+METRIC_KEYS = ("peak_error_um", "iae_um_ms", "rms_error_um", "settle_time_ms", "residual_um",
+               "final_error_um", "max_abs_u_servo_v")
+SCENARIOS = ("reversal", "disturbance")
+MODE = "injected"
+ADAPT_CYCLES = 2
+
+
+def _domain_id(offset: int = 0) -> int:
+    """Return a domain outside the test session's (1..200) and the launching default (1..100)."""
+    return 201 + (os.getpid() + offset) % 32
+
+
+def _demo_command(*args: str) -> list[str]:
+    script = BIN / "emps_demo"
+    if script.is_file():
+        return [str(script), *args]
+    return [sys.executable, "-c", "import sys; from emps_control.demo import main; "
+            "sys.exit(main())", *args]
+
+
+def _default_sigint():
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+def _start_demo(out: pathlib.Path, domain: int, *args: str) -> subprocess.Popen:
+    command = _demo_command("--out", str(out), "--domain-id", str(domain), *args)
+    return subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            stdin=subprocess.DEVNULL, preexec_fn=_default_sigint)
+
+
+def _leftovers(out: pathlib.Path, domain: int) -> list[str]:
+    """List the processes that are nodes of the demo's graph or mention its output folder."""
+    found = []
+    me = os.getpid()
+    for entry in pathlib.Path("/proc").iterdir():
+        if not entry.name.isdigit() or int(entry.name) == me:
+            continue
+        try:
+            cmdline = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            environ = (entry / "environ").read_bytes().split(b"\0")
+        except OSError:
+            continue      # gone, or not ours to read
+        in_domain = f"ROS_DOMAIN_ID={domain}".encode() in environ
+        is_node = any(name in cmdline for name in (*demo.NODE_NAMES, "emps_demo"))
+        if (in_domain and is_node) or str(out) in cmdline:
+            found.append(f"{entry.name}: {cmdline}")
+    return found
+
+
+def _wait_no_leftovers(out: pathlib.Path, domain: int, timeout: float = 5.0) -> list[str]:
+    deadline = time.monotonic() + timeout
+    while True:
+        left = _leftovers(out, domain)
+        if not left or time.monotonic() > deadline:
+            return left
+        time.sleep(0.1)
+
+
+@pytest.fixture(scope="module")
+def demo_run(tmp_path_factory):
+    """Run the demo once (injected, reversal + disturbance, adaptation); yield its results."""
+    out = tmp_path_factory.mktemp("demo") / "out"
+    json_path = out.parent / "demo.json"
+    domain = _domain_id()
+    args = ["--mode", MODE, "--json", str(json_path), "--adapt-cycles", str(ADAPT_CYCLES)]
+    for scenario in SCENARIOS:
+        args += ["--scenario", scenario]
+    started = time.monotonic()
+    process = _start_demo(out, domain, *args)
+    try:
+        stdout, stderr = process.communicate(timeout=DEMO_TIMEOUT)
+    except subprocess.TimeoutExpired:
+        process.send_signal(signal.SIGINT)
+        stdout, stderr = process.communicate(timeout=60)
+        pytest.fail(f"emps_demo took more than {DEMO_TIMEOUT:g} s\n{stderr[-5000:]}")
+    elapsed = time.monotonic() - started
+    return {"code": process.returncode, "stdout": stdout, "stderr": stderr, "out": out,
+            "json": json_path, "domain": domain, "elapsed": elapsed}
+
+
+def _result(demo_run) -> dict:
+    assert demo_run["code"] == 0, demo_run["stderr"][-5000:]
+    return json.loads(demo_run["json"].read_text(encoding="utf-8"))
+
+
+def test_exits_0_and_prints_the_table(demo_run):
+    """Exit code 0; the metrics table on stdout, progress on stderr."""
+    assert demo_run["code"] == 0, demo_run["stderr"][-5000:]
+    assert "peak_error_um" in demo_run["stdout"]
+    for scenario in SCENARIOS:
+        assert f"{scenario} {MODE}" in demo_run["stderr"]
+    assert "set_adapt" in demo_run["stderr"]
+    print(f"demo wall time {demo_run['elapsed']:.1f} s")
+
+
+def test_json_has_the_emps_evaluate_schema(demo_run):
+    """``{"plant": ..., "runs": [{"scenario", "mode", "disturbance_bandwidth_scale", ...}]}``."""
+    result = _result(demo_run)
+    assert isinstance(result["plant"], dict) and result["plant"]
+    runs = result["runs"]
+    assert [(r["scenario"], r["mode"]) for r in runs] == [(s, MODE) for s in SCENARIOS]
+    for run in runs:
+        assert isinstance(run["disturbance_bandwidth_scale"], float)
+        assert set(METRIC_KEYS) <= set(run["metrics"])
+        assert run["lockstep_misses"] == 0
+        assert run["late_commands"] == 0
+        assert all(code == 0 for code in run["node_exit_codes"].values()), run
+
+
+def test_bags_hold_every_sample(demo_run):
+    """Each run's bag reads with rosbags: all topics, every sample of the run on each."""
+    result = _result(demo_run)
+    for run in result["runs"]:
+        bag = demo_run["out"] / "bags" / f"{run['scenario']}_{MODE}"
+        assert pathlib.Path(run["bag"]) == bag
+        assert read_metadata(bag)["message_count"] > 0
+        messages = read_bag(bag)
+        topics = {f"/{t.lstrip('/')}" for t in demo.RECORDED_TOPICS}
+        assert topics <= set(messages)
+        samples = run["samples"]
+        period_ns = round(run["sample_period_s"] * 1e9)
+
+        def stamps(topic):
+            return [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec
+                    for _, m in messages[topic]]
+
+        run_stamps = [k * period_ns for k in range(samples)]
+        # Every sample of the run once and in order on each loop topic: measurement = reference
+        # = command = ground truth = controller state = the run's number of samples.
+        for topic in ("/measurement", "/reference", "/command", "/ground_truth",
+                      "/controller_state"):
+            inside = [s for s in stamps(topic) if s < samples * period_ns]
+            assert inside == run_stamps, (topic, len(inside), samples)
+        # After the run the plant is stopped while it publishes: the tail may differ by one
+        # message (a message in flight when its publisher exits), never more.
+        counts = {topic: len(msgs) for topic, msgs in messages.items()}
+        assert abs(counts["/measurement"] - counts["/command"]) <= 1, counts
+        assert counts["/measurement"] >= samples
+        assert stamps("/measurement") == sorted(set(stamps("/measurement")))
+        plant_samples = max(int(next(kv.value for kv in m.status[0].values if kv.key == "samples"))
+                            for _, m in messages["/plant_state"])
+        assert plant_samples <= counts["/measurement"] + 1
+
+
+def test_metrics_equal_the_offline_evaluation(demo_run):
+    """The ROS run's metrics (from its bag) equal ``emps_evaluate``'s within 1 %."""
+    result = _result(demo_run)
+    setup = Setup.load()
+    scale = result["runs"][0]["disturbance_bandwidth_scale"]
+    offline, _ = evaluate(setup, list(SCENARIOS), [MODE], [scale])
+    for ros, ref in zip(result["runs"], offline):
+        assert (ros["scenario"], ros["mode"]) == (ref["scenario"], ref["mode"])
+        for key in METRIC_KEYS:
+            expected = ref["metrics"][key]
+            if expected is None:
+                assert ros["metrics"][key] is None, key
+            else:
+                assert ros["metrics"][key] == pytest.approx(expected, rel=0.01, abs=1e-3), \
+                    (ros["scenario"], key)
+
+
+def test_plots_are_written(demo_run):
+    """The evaluation figures and the adaptation plot are PNGs in <out>/plots."""
+    _result(demo_run)
+    plots = demo_run["out"] / "plots"
+    names = {p.name for p in plots.glob("*.png")}
+    for scenario in SCENARIOS:
+        assert any(n.startswith(f"error_{scenario}") for n in names), names
+    assert any(n.startswith(f"friction_estimate_{MODE}") for n in names), names
+    assert "adaptation.png" in names
+    for name in names:
+        assert (plots / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_adaptation_converges_via_set_adapt(demo_run):
+    """M_S+- move from their initial values to what offline adaptation learns, then freeze."""
+    result = _result(demo_run)
+    adaptation = result["adaptation"]
+    assert adaptation["cycles"] == ADAPT_CYCLES
+    assert adaptation["adapt_switched_off"]
+    assert len(adaptation["per_cycle"]) == ADAPT_CYCLES
+    last = adaptation["per_cycle"][-1]
+    assert last["ms_pos_nm"] != pytest.approx(adaptation["initial_ms_pos_nm"], rel=0.02)
+    assert last["ms_pos_nm"] == pytest.approx(adaptation["offline_ms_pos_nm"], rel=0.02)
+    assert last["ms_neg_nm"] == pytest.approx(adaptation["offline_ms_neg_nm"], rel=0.02)
+    series = demo.controller_state_series(pathlib.Path(adaptation["bag"]))
+    assert series["adapt"].max() == 1.0 and series["adapt"][-1] == 0.0
+    frozen = series["adapt"] == 0.0
+    # after set_adapt(false), M_S+- stay where adaptation left them
+    tail = frozen & (series["time"] > adaptation["per_cycle"][-1]["end_time_s"])
+    assert tail.any()
+    assert len(set(series["ms_pos"][tail])) == 1 and len(set(series["ms_neg"][tail])) == 1
+
+
+def test_no_process_left_behind(demo_run):
+    """No node of the demo's graph (or mentioning its output folder) outlives it."""
+    _result(demo_run)
+    assert _wait_no_leftovers(demo_run["out"], demo_run["domain"]) == []
+
+
+def test_ctrl_c_stops_everything_and_finalises_the_bag(tmp_path):
+    """SIGINT during a run: exit 130, no node left, the bag in progress is finalised."""
+    out = tmp_path / "out"
+    domain = _domain_id(offset=7)
+    process = _start_demo(out, domain, "--mode", "none", "--scenario", "reversal",
+                          "--adapt-cycles", "0")
+    bag = out / "bags" / "reversal_none"
+    try:
+        deadline = time.monotonic() + 120
+        # the recorder has created its bag: all four nodes are up
+        while not list(bag.glob("*.mcap")) and time.monotonic() < deadline \
+                and process.poll() is None:
+            time.sleep(0.1)
+        assert process.poll() is None, process.communicate()[1][-5000:]
+        time.sleep(1.0)
+        process.send_signal(signal.SIGINT)
+        _, stderr = process.communicate(timeout=60)
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.wait()
+    assert process.returncode == 130, stderr[-5000:]
+    assert "interrupted" in stderr
+    assert _wait_no_leftovers(out, domain) == []
+    # finalised: metadata.yaml written, readable with rosbags
+    assert read_metadata(bag)["relative_file_paths"]
+    read_bag(bag)
