@@ -1,0 +1,179 @@
+"""``make bench``: run the offline and ROS benchmarks, print a table, write results.json.
+
+Options: ``--skip-offline``, ``--skip-ros``, ``--quick`` (short ROS windows), ``--out PATH``
+(default ``benchmarks/results.json``). Progress goes to stderr, the table to stdout.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+import traceback
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+from common import ROOT, log  # noqa: E402
+
+# name: (goal text, check(value) -> bool | None, format)
+GOALS = {
+    "offline_steps_per_s": (">= 50000", lambda v: v >= 50_000, "{:,.0f}"),
+    "speedup_vs_python_control": (">= 100x", lambda v: v >= 100, "{:.1f}x"),
+    "offline_steps_per_s_single_thread_blas": ("-", None, "{:,.0f}"),
+    "speedup_vs_python_control_cpu": ("-", None, "{:.1f}x"),
+    "prototype_all_fast_paths_steps_per_s": (">= 50000 (prototype, not core)",
+                                             lambda v: v >= 50_000, "{:,.0f}"),
+    "speedup_prototypes_vs_python_control": (">= 100x (prototype, not core)",
+                                             lambda v: v >= 100, "{:.1f}x"),
+    "evaluation_wall_s": ("-", None, "{:.2f} s"),
+    "evaluation_wall_s_single_thread_blas": ("-", None, "{:.2f} s"),
+    "pingpong_roundtrips_per_s": ("-", None, "{:,.0f}"),
+    "lockstep_samples_per_s": (">= 1000 (derived: realtime 1 kHz)", lambda v: v >= 1000,
+                               "{:,.0f}"),
+    "lockstep_to_pingpong_ratio": ("-", None, "{:.2f}"),
+    "lockstep_no_clock_samples_per_s": ("-", None, "{:,.0f}"),
+    "pingpong_events_executor_roundtrips_per_s": ("-", None, "{:,.0f}"),
+    "lockstep_events_executor_samples_per_s": ("-", None, "{:,.0f}"),
+    "realtime_latency_p50_ms": ("< 1 ms (derived: Ts)", lambda v: v < 1.0, "{:.3f} ms"),
+    "realtime_latency_p99_ms": ("< 1 ms (derived: Ts)", lambda v: v < 1.0, "{:.3f} ms"),
+    "realtime_latency_max_ms": ("-", None, "{:.3f} ms"),
+    "realtime_late_fraction": ("<= 0.01 (derived)", lambda v: v <= 0.01, "{:.3f}"),
+    "realtime_deadline_miss_fraction": ("<= 0.01 (derived)", lambda v: v <= 0.01, "{:.3f}"),
+    "realtime_samples_per_s": (">= 990 (derived: 1 kHz)", lambda v: v >= 990, "{:,.0f}"),
+    "realtime_events_executor_latency_p50_ms": ("-", None, "{:.3f} ms"),
+    "realtime_events_executor_latency_p99_ms": ("-", None, "{:.3f} ms"),
+    "realtime_events_executor_late_fraction": ("-", None, "{:.3f}"),
+    "realtime_events_executor_samples_per_s": ("-", None, "{:,.0f}"),
+}
+
+
+def _get(tree, *keys):
+    for key in keys:
+        if not isinstance(tree, dict) or tree.get(key) is None:
+            return None
+        tree = tree[key]
+    return tree
+
+
+def summarise(offline: dict | None, ros: dict | None, notes: dict) -> dict:
+    """Return the headline figures (results.json top level) from the detailed results."""
+    out = {key: None for key in GOALS}
+    out["peak_rss_mb"] = None
+    if offline:
+        for key in ("offline_steps_per_s", "evaluation_wall_s", "speedup_vs_python_control",
+                    "speedup_vs_python_control_cpu", "speedup_prototypes_vs_python_control"):
+            out[key] = offline.get(key)
+        out["offline_steps_per_s_single_thread_blas"] = _get(offline, "blas_threads", "1",
+                                                             "steps_per_s")
+        out["evaluation_wall_s_single_thread_blas"] = _get(offline, "blas_threads", "1",
+                                                           "evaluation_wall_s")
+        out["prototype_all_fast_paths_steps_per_s"] = _get(offline, "prototypes",
+                                                           "+FastPlant (all)", "steps_per_s")
+    if ros:
+        ping = _get(ros, "pingpong", "roundtrips_per_s")
+        lock = _get(ros, "lockstep", "samples_per_s")
+        out["pingpong_roundtrips_per_s"] = ping
+        out["lockstep_no_clock_samples_per_s"] = _get(ros, "lockstep_no_clock", "samples_per_s")
+        out["lockstep_cpu_us_per_sample"] = _get(ros, "lockstep", "cpu_us_per_sample")
+        out["lockstep_samples_per_s"] = lock
+        if ping and lock:
+            out["lockstep_to_pingpong_ratio"] = lock / ping
+        out["pingpong_events_executor_roundtrips_per_s"] = _get(
+            ros, "pingpong_events_executor", "roundtrips_per_s")
+        out["lockstep_events_executor_samples_per_s"] = _get(ros, "lockstep_events_executor",
+                                                             "samples_per_s")
+        for phase, prefix in (("realtime", "realtime"),
+                              ("realtime_events_executor", "realtime_events_executor")):
+            rt = ros.get(phase) or {}
+            out[f"{prefix}_latency_p50_ms"] = rt.get("latency_ms_p50")
+            out[f"{prefix}_latency_p99_ms"] = rt.get("latency_ms_p99")
+            out[f"{prefix}_latency_max_ms"] = rt.get("latency_ms_max")
+            samples, misses, late = (rt.get(k) for k in ("samples", "deadline_misses",
+                                                         "late_commands"))
+            if samples and misses is not None and late is not None:
+                on_time = max(0.0, samples - misses)
+                received = on_time + late
+                out[f"{prefix}_late_fraction"] = late / received if received else 1.0
+                out[f"{prefix}_deadline_miss_fraction"] = misses / samples
+                out[f"{prefix}_samples_per_s"] = rt.get("samples_per_s")
+            out[f"{prefix}_late_fraction_by_monitor"] = rt.get("late_fraction_by_monitor")
+        rss = {}
+        for phase in ("lockstep", "realtime"):
+            for name, value in (_get(ros, phase, "peak_rss_mb") or {}).items():
+                if value is not None:
+                    rss[name] = max(rss.get(name, 0.0), value)
+        out["peak_rss_mb"] = rss or None
+        for phase in ("lockstep", "realtime"):
+            if _get(ros, phase, "error"):
+                notes[phase] = ros[phase]["error"]
+    out["notes"] = notes
+    return out
+
+
+def table(summary: dict) -> str:
+    """Fixed-width table: figure, value, goal, pass/fail."""
+    rows = [("figure", "value", "goal", "result")]
+    for key, (goal, check, fmt) in GOALS.items():
+        value = summary.get(key)
+        if value is None:
+            rows.append((key, "n/a", goal, "n/a"))
+            continue
+        verdict = "-" if check is None else ("PASS" if check(value) else "FAIL")
+        rows.append((key, fmt.format(value), goal, verdict))
+    for name, value in (summary.get("peak_rss_mb") or {}).items():
+        rows.append((f"peak_rss_mb[{name}]", f"{value:.1f} MiB", "-", "-"))
+    widths = [max(len(r[i]) for r in rows) for i in range(4)]
+    lines = ["  ".join(cell.ljust(w) for cell, w in zip(row, widths)) for row in rows]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    for key, note in (summary.get("notes") or {}).items():
+        lines.append(f"note [{key}]: {note}")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    """Run everything and write the results."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--skip-offline", action="store_true")
+    parser.add_argument("--skip-ros", action="store_true")
+    parser.add_argument("--quick", action="store_true", help="short ROS windows (5/5/10 s)")
+    parser.add_argument("--out", default=str(ROOT / "benchmarks" / "results.json"))
+    args = parser.parse_args(argv)
+    started = time.time()
+    notes: dict = {}
+    details: dict = {"machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
+                                 "loadavg_start": os.getloadavg(),
+                                 "OPENBLAS_NUM_THREADS": os.environ.get("OPENBLAS_NUM_THREADS")}}
+    offline = ros = None
+    if not args.skip_offline:
+        try:
+            import offline as offline_bench
+
+            offline = offline_bench.run_offline()
+        except Exception:  # noqa: BLE001 - report, go on with the ROS part
+            notes["offline"] = traceback.format_exc(limit=3)
+            log("offline part failed:\n" + notes["offline"])
+    if not args.skip_ros:
+        try:
+            import ros_bench
+
+            durations = (5.0, 5.0, 10.0) if args.quick else (10.0, 10.0, 30.0)
+            ros = ros_bench.run_ros(*durations)
+        except Exception:  # noqa: BLE001
+            notes["ros"] = traceback.format_exc(limit=3)
+            log("ROS part failed:\n" + notes["ros"])
+    details["machine"]["loadavg_end"] = os.getloadavg()
+    summary = summarise(offline, ros, notes)
+    summary["details"] = {"offline": offline, "ros": ros, **details,
+                          "wall_s": time.time() - started}
+    with open(args.out, "w", encoding="utf-8") as handle:
+        json.dump(summary, handle, indent=2, default=str)
+    print(table(summary))
+    log(f"wrote {args.out} ({time.time() - started:.0f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
