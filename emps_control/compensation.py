@@ -12,13 +12,12 @@ representation per strategy; switching converts the estimate so the switch is bu
 
 from __future__ import annotations
 
-import dataclasses
+from typing import NamedTuple
 
 import numpy as np
 
 
-@dataclasses.dataclass(frozen=True)
-class Law:
+class Law(NamedTuple):
     """One sample of a compensation law."""
 
     u_disturbance: float   # V, part of the controller output the observer sees

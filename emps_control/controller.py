@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import dataclasses
+from typing import NamedTuple
 
 import numpy as np
 
@@ -13,8 +13,7 @@ from .observer import Observer
 from .reference import ReferenceSample
 
 
-@dataclasses.dataclass(frozen=True)
-class ControllerOutput:
+class ControllerOutput(NamedTuple):
     """Everything one sample of the controller produced."""
 
     u_servo: float          # V, applied to the plant (after saturation)
@@ -29,7 +28,7 @@ class Controller:
     """State feedback + reference feedforward + observer + friction compensation (fig. 3)."""
 
     def __init__(self, design: Design, friction_model: FrictionModel, compensation: str = "linear"):
-        self.design = design
+        self._use_design(design)
         self.friction_model = friction_model
         self.observer = Observer(design)
         self._strategy = comp.create(compensation)
@@ -38,6 +37,12 @@ class Controller:
         self._m_frs = 0.0
         self.last = None
         self.reset()
+
+    def _use_design(self, design: Design) -> None:
+        self.design = design
+        self._feedback = np.concatenate([-design.K_p, [0.0], design.K_r])
+        self._k_d = float(design.K_d)
+        self._feedback_operand = np.zeros(10)
 
     @property
     def compensation(self) -> str:
@@ -57,7 +62,7 @@ class Controller:
         if design.sample_period != self.design.sample_period:
             raise ValueError(f"set_design: sample period {design.sample_period!r} s differs "
                              f"from the running {self.design.sample_period!r} s")
-        self.design = design
+        self._use_design(design)
         self.observer.design = design
 
     def reset(self, keep_adapted: bool = True) -> None:
@@ -75,7 +80,7 @@ class Controller:
         if self._pending is not None:
             self._strategy, self._pending = self._pending, None
         if motor_velocity is not None and carriage_position is not None:
-            self.observer.correct(np.array([motor_velocity, carriage_position]))
+            self.observer.correct(motor_velocity, carriage_position)
             position_error = ref.position - carriage_position
         else:
             position_error = ref.position - d.model.gear_ratio * self.observer.x[3]
@@ -88,9 +93,12 @@ class Controller:
         x_ed = self.observer.disturbance
         if structure.uses_friction_model:
             fm.adapt_step(ref.velocity, x_ed)
-        y_r = np.array([ref.position, ref.velocity, ref.acceleration, ref.jerk])
-        u_feedback = float(d.K_r @ y_r - d.K_p @ self.observer.plant_state)
-        law = structure.law(x_ed, m_frs, float(d.K_d), d.amp_gain)
+        # K_r y_r - K_p x_ep as one product on [x_e, y_r].
+        z = self._feedback_operand
+        z[:6] = self.observer.x
+        z[6:] = ref
+        u_feedback = float(self._feedback @ z)
+        law = structure.law(x_ed, m_frs, self._k_d, d.amp_gain)
         u_ctrl = u_feedback + law.u_disturbance
         u_servo = min(max(u_ctrl + law.u_feedforward, -d.saturation), d.saturation)
         u_observer = u_servo - law.u_feedforward

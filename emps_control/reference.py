@@ -16,6 +16,7 @@ acceleration bound and passes it to :func:`check_drive_limits`.
 
 from __future__ import annotations
 
+import bisect
 import dataclasses
 import math
 from typing import NamedTuple
@@ -176,6 +177,7 @@ class Profile:
         else:
             self.start_position = self.end_position
         self._starts = np.array([s.start_time for s in self.segments])
+        self._start_list = [s.start_time for s in self.segments]
         self._state0 = np.array(
             [[s.position, s.velocity, s.acceleration, s.jerk] for s in self.segments]
         ).reshape(-1, 4)
@@ -231,15 +233,23 @@ class Profile:
         jerk = (a_next - a) / self.sample_period
         return {"time": times, "position": p, "velocity": v, "acceleration": a, "jerk": jerk}
 
+    def _state_at(self, t: float):
+        """Scalar :meth:`_state`: plain floats and bisect, as the controller samples it live."""
+        if not self.segments or t <= 0.0:
+            return self.start_position, 0.0, 0.0
+        if t >= self.duration:
+            return self.end_position, 0.0, 0.0
+        s = self.segments[bisect.bisect_right(self._start_list, t) - 1]
+        return _advance(s.position, s.velocity, s.acceleration, s.jerk, t - s.start_time)
+
     def sample(self, t: float) -> ReferenceSample:
         """Return the reference at ``t`` (s from start), jerk averaged over the next sample."""
-        out = self.sample_array(np.array([float(t)]))
-        return ReferenceSample(
-            float(out["position"][0]),
-            float(out["velocity"][0]),
-            float(out["acceleration"][0]),
-            float(out["jerk"][0]),
-        )
+        t = float(t)
+        if not math.isfinite(t):
+            raise ValueError("sample times must be finite")
+        p, v, a = self._state_at(t)
+        a_next = self._state_at(t + self.sample_period)[2]
+        return ReferenceSample(p, v, a, (a_next - a) / self.sample_period)
 
     def __repr__(self) -> str:
         return (

@@ -94,7 +94,7 @@ def run(plant: PlantParams, controller: Controller, profile: Profile, load_force
     keys = ("time", "ref_position", "ref_velocity", "position", "measured_position",
             "motor_velocity", "u_servo", "x_ed", "m_frs", "friction_torque", "ms_pos", "ms_neg",
             "load_force")
-    out = {k: np.empty(n) for k in keys}
+    rows = []
     fm = controller.friction_model
     for k in range(n):
         t = k * ts
@@ -106,12 +106,12 @@ def run(plant: PlantParams, controller: Controller, profile: Profile, load_force
         else:
             result = controller.step(meas.motor_velocity, meas.carriage_position, ref)
         truth = sim.truth()
-        row = (t, ref.position, ref.velocity, truth.carriage_position, meas.carriage_position,
-               truth.motor_velocity, result.u_servo, result.x_ed, result.m_frs,
-               truth.friction_torque, fm.ms_pos, fm.ms_neg, sim.load_force)
-        for key, value in zip(keys, row):
-            out[key][k] = value
+        rows.append((t, ref.position, ref.velocity, truth.carriage_position,
+                     meas.carriage_position, truth.motor_velocity, result.u_servo, result.x_ed,
+                     result.m_frs, truth.friction_torque, fm.ms_pos, fm.ms_neg, sim.load_force))
         sim.step(result.u_servo)
+    columns = np.array(rows, dtype=float).T
+    out = dict(zip(keys, columns))
     out["error"] = out["ref_position"] - out["measured_position"]
     return out
 

@@ -10,8 +10,8 @@ While the screw sticks its rows of the state equation are zero: it stays exactly
 
 from __future__ import annotations
 
-import dataclasses
 import math
+from typing import NamedTuple
 
 import numpy as np
 import scipy.linalg
@@ -25,8 +25,7 @@ STICK, SLIP = 0, 1
 _ROOT_XTOL = 1e-13  # s, event time accuracy
 
 
-@dataclasses.dataclass(frozen=True)
-class Measurement:
+class Measurement(NamedTuple):
     """What the sensors give at a sample instant."""
 
     motor_velocity: float      # rad/s, tacho voltage divided by the tacho gain
@@ -35,8 +34,7 @@ class Measurement:
     tacho_voltage: float       # V
 
 
-@dataclasses.dataclass(frozen=True)
-class Truth:
+class Truth(NamedTuple):
     """The plant's true state at a sample instant (what no sensor gives the controller)."""
 
     time: float
@@ -72,6 +70,8 @@ class _Mode:
         for k in range(steps):
             self.sx[k], self.sv[k] = px, pv
             px, pv = phi @ px, phi @ pv + gamma
+        # The same as one 2-D matrix on [x, inputs]: one product gives every internal state.
+        self.stack = np.concatenate([self.sx, self.sv], axis=2).reshape(steps * n, n + m)
 
     def _discretise(self, duration: float):
         n = self.states
@@ -103,6 +103,15 @@ class PlantSimulator:
         self._slip = _Mode(*mechanics_matrices(params, viscous=friction.viscous), self._h, self._n)
         self._stick = _Mode(*mechanics_matrices(params, load_locked=True), self._h, self._n)
         self._i = params.gear_ratio
+        # No-event fast path: one product on [x, inputs] gives the event value at the end of
+        # every internal step (screw velocity while sliding; coupling torque, load force aside,
+        # while sticking) and the state at the end of the sample.
+        slip, stick = self._slip.stack, self._stick.stack
+        c, d = params.stiffness, params.damping
+        self._slip.fast = np.vstack([slip[4::5], slip[-5:]])
+        self._stick.fast = np.vstack([c * (stick[1::5] - stick[3::5])
+                                      + d * (stick[2::5] - stick[4::5]), stick[-5:]])
+        self._fast_operand = np.zeros(7)
         self.reset()
 
     # ------------------------------------------------------------------------- state
@@ -157,7 +166,10 @@ class PlantSimulator:
                 continue
             mode = self._current()
             inputs = self._inputs(u)
-            states = mode.sx[:remaining] @ self.x + mode.sv[:remaining] @ inputs
+            if remaining == self._n and self._no_event_sample(mode, inputs):
+                break
+            states = (mode.stack[:remaining * 5] @ np.concatenate((self.x, inputs))).reshape(
+                remaining, 5)
             hit = self._first_event(states)
             if hit is None:
                 self.x = states[-1]
@@ -168,6 +180,23 @@ class PlantSimulator:
             remaining -= hit + 1
         self.samples += 1
         self._measurement = self._measure()
+
+    def _no_event_sample(self, mode: _Mode, inputs: np.ndarray) -> bool:
+        """Advance a whole sample if no internal step ends outside the current mode."""
+        z = self._fast_operand
+        z[:5] = self.x
+        z[5:] = inputs
+        values = mode.fast @ z
+        events = values[:self._n]
+        if self.mode == SLIP:
+            ok = events.min() > 0.0 if self.direction > 0 else events.max() < 0.0
+        else:
+            load = self.load_force * self._i
+            ok = (events.max() - load <= self.friction.breakaway_pos
+                  and events.min() - load >= self.friction.breakaway_neg)
+        if ok:
+            self.x = values[self._n:]
+        return ok
 
     def _current(self) -> _Mode:
         return self._slip if self.mode == SLIP else self._stick
