@@ -62,8 +62,11 @@ answers.
 
 from __future__ import annotations
 
+import atexit
 import dataclasses
 import math
+import os
+import sys
 import time
 
 import rclpy
@@ -344,18 +347,18 @@ class PlantSimNode(Node):
         return self.sim.samples * self.period_ns
 
     def _publish_sample(self) -> None:
-        """Set F_l(t_k) and publish sample k: /clock, measurement, ground truth."""
+        """Set F_l(t_k) and publish sample k: measurement (the loop waits for it), /clock, truth."""
         sim = self.sim
         sim.load_force = self.load_force(sim.time)
         stamp = stamp_of(self.stamp_ns)
         self._answered = False
-        if self._pub_clock is not None:
-            self._pub_clock.publish(ClockMsg(clock=stamp))
         meas = sim.measure()
         msg = JointState(name=["motor", "carriage"], position=[NAN, meas.carriage_position],
                          velocity=[meas.motor_velocity, NAN])
         msg.header.stamp = stamp
         self._pub_measurement.publish(msg)
+        if self._pub_clock is not None:
+            self._pub_clock.publish(ClockMsg(clock=stamp))
         t = sim.truth()
         truth = JointState(
             name=["motor", "screw", "carriage"],
@@ -575,7 +578,20 @@ def main(args=None) -> int:
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
-    return code
+    return code if args is not None else _exit_now(code)
+
+
+def _exit_now(code: int) -> int:
+    """End the process now that rclpy is shut down: run the atexit handlers, skip teardown.
+
+    Tearing down numpy, scipy and python-control module by module takes 0.5-1 s, too long for
+    "exit within a second of SIGINT/SIGTERM"; nothing in them needs finalising. Only for the
+    command line (``args`` None): an in-process caller of ``main(args)`` gets the code back.
+    """
+    atexit._run_exitfuncs()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
 
 
 if __name__ == "__main__":

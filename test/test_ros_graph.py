@@ -132,6 +132,8 @@ class Drive:
         self.adapt_client = node.create_client(SetBool, _topic(ns, "controller/set_adapt"))
         self.reset_fm_client = node.create_client(
             Trigger, _topic(ns, "controller/reset_friction_model"))
+        self.profile_start_client = node.create_client(
+            Trigger, _topic(ns, "reference_generator/start"))
         tag = ns.strip("/").replace("/", "_")
         self.procs = {
             "reference_generator": nodes.start("reference_generator",
@@ -174,7 +176,7 @@ class Drive:
         raw = self.raw["controller_state"]
         while len(self._states) < len(raw):
             msg = deserialize_message(raw[len(self._states)], DiagnosticArray)
-            self._states.append(_values(msg.status[0]))
+            self._states.append({**_values(msg.status[0]), "stamp": _ns_of(msg.header.stamp)})
         return self._states
 
     def wait_state(self, spin_until, holds, start: int = 0, more: int = 20) -> list:
@@ -355,16 +357,42 @@ def test_plant_reset_reruns_the_same_loop(nodes, ros_node, spin_until):
     drive.wait_ready(spin_until)
     drive.start(spin_until)
     drive.wait_samples(spin_until, 200)
+    seen = len(drive.states())
     response = drive.call(spin_until, drive.reset_client, Trigger.Request())
     assert response.success and "sample 0" in response.message, response.message
-    before = drive.count()
-    assert spin_until(ros_node, lambda: drive.count() > before + 320, RUN_TIMEOUT), drive.logs()
-    commands = drive.messages("command")[before - 5:]
-    stamps = [_ns_of(m.header.stamp) for m in commands]
-    start = next(i for i in range(1, len(stamps)) if stamps[i] < stamps[i - 1])
-    u = np.array([m.effort[0] for m in commands[start:start + 300]])
-    assert stamps[start:start + 300] == [k * TS_NS for k in range(300)]
+    rerun = drive.wait_state(spin_until, lambda s: s["stamp"] == 0, max(seen, 1), more=300)
+    assert [s["stamp"] for s in rerun[:300]] == [k * TS_NS for k in range(300)]
+    u = np.array([float(s["u_servo"]) for s in rerun[:300]])
     assert np.array_equal(u, off["u_servo"][:300])
+    assert int(rerun[0]["samples"]) > 200      # the same controller process went on
+
+
+@pytest.mark.slow
+def test_reference_starts_at_the_next_sample(nodes, ros_node, spin_until):
+    """Without autostart the reference holds; ~/start runs the profile from the next sample.
+
+    The drive rests exactly until then (no noise, zero command), so the run from that sample
+    on is the offline run shifted by it, bit for bit.
+    """
+    from std_srvs.srv import Trigger
+
+    off = offline("reversal", "injected")
+    drive = Drive(nodes, ros_node, reference={"autostart": False})
+    drive.wait_ready(spin_until)
+    drive.start(spin_until)
+    drive.wait_samples(spin_until, 100)
+    assert drive.profile_state["state"] == "idle", drive.profile_state
+    response = drive.call(spin_until, drive.profile_start_client, Trigger.Request())
+    assert response.success and "next sample" in response.message, response.message
+    assert spin_until(ros_node, lambda: drive.profile_state["state"] == "running", 10.0)
+    k0 = round(float(drive.profile_state["start_time"]) / 0.001)
+    assert k0 >= 100
+    response = drive.call(spin_until, drive.profile_start_client, Trigger.Request())
+    assert not response.success and "running" in response.message, response.message
+    shifted = drive.wait_state(spin_until, lambda s: s["stamp"] == k0 * TS_NS, more=400)
+    u = np.array([float(s["u_servo"]) for s in shifted[:400]])
+    assert np.array_equal(u, off["u_servo"][:400])
+    assert all(float(s["u_servo"]) == 0.0 for s in drive.states()[:k0])
 
 
 @pytest.mark.slow
@@ -373,6 +401,15 @@ def test_parameters_at_runtime(nodes, ros_node, spin_until):
     drive = Drive(nodes, ros_node, compensation="injected")
     drive.wait_ready(spin_until)
     controller = _param_client(ros_node, "/controller")
+    names = ["compensation", "lqr.position_tolerance", "disturbance_bandwidth_scale"]
+    future = controller.describe_parameters(names)
+    assert spin_until(ros_node, future.done, 10.0)
+    described = dict(zip(names, future.result().descriptors))
+    assert all(name in described["compensation"].additional_constraints for name in comp.NAMES)
+    assert described["lqr.position_tolerance"].read_only
+    assert "(m)" in described["lqr.position_tolerance"].description
+    scale = described["disturbance_bandwidth_scale"]
+    assert not scale.read_only and scale.floating_point_range
     drive.start(spin_until)
     drive.wait_samples(spin_until, 100)
     result = _set(spin_until, ros_node, controller, "compensation", "linear")

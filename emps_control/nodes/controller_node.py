@@ -38,8 +38,11 @@ their initial values, adaptation filter cleared).
 
 from __future__ import annotations
 
+import atexit
 import dataclasses
 import math
+import os
+import sys
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -155,6 +158,10 @@ def _kv(key: str, value) -> KeyValue:
     return KeyValue(key=key, value=text)
 
 
+def _duration_ns(duration) -> int:
+    return duration.sec * 1_000_000_000 + duration.nanosec
+
+
 def _bool(value: bool) -> str:
     return "true" if value else "false"
 
@@ -234,9 +241,10 @@ class ControllerNode(Node):
 
     def _on_set_parameters(self, parameters) -> SetParametersResult:
         """Validate all changes with the core, then apply them together (or none)."""
+        ours = [p for p in parameters if p.name in self._flat]    # not use_sim_time etc.
         flat = dict(self._flat)
-        flat.update({p.name: p.value for p in parameters})
-        changed = {p.name for p in parameters}
+        flat.update({p.name: p.value for p in ours})
+        changed = {p.name for p in ours}
         new_design = new_fm = None
         try:
             if "compensation" in changed:
@@ -299,22 +307,23 @@ class ControllerNode(Node):
         self._try_step(ns)
 
     def _parse_reference(self, msg: JointTrajectory) -> ReferenceSample | None:
+        """Return the reference of the stamp (jerk rebuilt as (a1 - a0) / Ts), None if bad."""
         names = list(msg.joint_names)
-        index = names.index("carriage") if "carriage" in names else (0 if not names else -1)
+        index = names.index("carriage") if "carriage" in names else (0 if not names else None)
+        ref = None
         try:
-            p0, p1 = msg.points[0], msg.points[1] if len(msg.points) > 1 else None
-            position = p0.positions[index]
-            velocity = p0.velocities[index]
-            acceleration = p0.accelerations[index]
-            jerk = 0.0
-            if p1 is not None:
-                dt = ((p1.time_from_start.sec - p0.time_from_start.sec) * 1_000_000_000
-                      + p1.time_from_start.nanosec - p0.time_from_start.nanosec) / 1e9
-                jerk = (p1.accelerations[index] - acceleration) / dt
+            if index is not None:
+                p0 = msg.points[0]
+                a0 = p0.accelerations[index]
+                jerk = 0.0
+                if len(msg.points) > 1:
+                    p1 = msg.points[1]
+                    dt_ns = _duration_ns(p1.time_from_start) - _duration_ns(p0.time_from_start)
+                    jerk = (p1.accelerations[index] - a0) / (dt_ns / 1e9)
+                ref = ReferenceSample(float(p0.positions[index]), float(p0.velocities[index]),
+                                      float(a0), float(jerk))
         except (IndexError, ZeroDivisionError):
-            position = math.nan
-        ref = ReferenceSample(float(position), float(velocity), float(acceleration), float(jerk)) \
-            if math.isfinite(position) else None
+            ref = None
         if ref is None or not all(math.isfinite(v) for v in ref):
             self.get_logger().warning("invalid reference (need joint 'carriage', two points with "
                                       "finite positions, velocities, accelerations)",
@@ -444,7 +453,20 @@ def main(args=None) -> int:
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
-    return code
+    return code if args is not None else _exit_now(code)
+
+
+def _exit_now(code: int) -> int:
+    """End the process now that rclpy is shut down: run the atexit handlers, skip teardown.
+
+    Tearing down numpy, scipy and python-control module by module takes 0.5-1 s, too long for
+    "exit within a second of SIGINT/SIGTERM"; nothing in them needs finalising. Only for the
+    command line (``args`` None): an in-process caller of ``main(args)`` gets the code back.
+    """
+    atexit._run_exitfuncs()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
 
 
 if __name__ == "__main__":

@@ -28,8 +28,11 @@ next start. ``sample_period`` is read-only.
 
 from __future__ import annotations
 
+import atexit
 import dataclasses
 import math
+import os
+import sys
 
 import rclpy
 from builtin_interfaces.msg import Duration
@@ -178,7 +181,7 @@ class ReferenceNode(Node):
         for parameter in parameters:
             if parameter.name == "autostart":
                 autostart = bool(parameter.value)
-            else:
+            elif parameter.name in flat:        # not use_sim_time etc.
                 flat[parameter.name] = parameter.value
         try:
             profile = build_profile(None, flat)
@@ -312,7 +315,20 @@ def main(args=None) -> int:
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
-    return code
+    return code if args is not None else _exit_now(code)
+
+
+def _exit_now(code: int) -> int:
+    """End the process now that rclpy is shut down: run the atexit handlers, skip teardown.
+
+    Tearing down numpy, scipy and python-control module by module takes 0.5-1 s, too long for
+    "exit within a second of SIGINT/SIGTERM"; nothing in them needs finalising. Only for the
+    command line (``args`` None): an in-process caller of ``main(args)`` gets the code back.
+    """
+    atexit._run_exitfuncs()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
 
 
 if __name__ == "__main__":
