@@ -23,6 +23,19 @@ def _scale_tag(scale: float) -> str:
     return f"{scale:g}".replace(".", "p")
 
 
+def _finish(fig, ax, ylabel: str, title: str, path: str) -> str:
+    """Label, save and close one time-history figure; returns its path."""
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.legend(loc="upper right", fontsize=8)
+    ax.grid(True, alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def write_evaluation_plots(traces: dict, folder: str) -> list[str]:
     """Position errors per scenario and scale (modes overlaid) and friction estimates."""
     os.makedirs(folder, exist_ok=True)
@@ -38,16 +51,10 @@ def write_evaluation_plots(traces: dict, folder: str) -> list[str]:
         for name, t in profile.events.items():
             if name in ("start", "reversal", "end"):
                 ax.axvline(t, color="0.5", linestyle=":", linewidth=0.8)
-        ax.set_xlabel("time (s)")
-        ax.set_ylabel("position error (um)")
-        ax.set_title(f"{scenario}: position error, disturbance bandwidth scale {scale:g}")
-        ax.legend(loc="upper right", fontsize=8)
-        ax.grid(True, alpha=0.3)
-        path = os.path.join(folder, f"error_{scenario}_scale{_scale_tag(scale)}.png")
-        fig.tight_layout()
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
-        written.append(path)
+        written.append(_finish(
+            fig, ax, "position error (um)",
+            f"{scenario}: position error, disturbance bandwidth scale {scale:g}",
+            os.path.join(folder, f"error_{scenario}_scale{_scale_tag(scale)}.png")))
     for (scenario, mode, scale), (profile, data) in traces.items():
         if scenario != "reversal" or mode == "none":
             continue
@@ -58,14 +65,8 @@ def write_evaluation_plots(traces: dict, folder: str) -> list[str]:
             ax.plot(data["time"], data["m_frs"] * 1e3, label="M_frs", linewidth=1)
             ax.plot(data["time"], (data["x_ed"] + data["m_frs"]) * 1e3, label="x_ed + M_frs",
                     linewidth=1.2)
-        ax.set_xlabel("time (s)")
-        ax.set_ylabel("friction torque (mN m)")
-        ax.set_title(f"reversal: friction estimate, {mode}, scale {scale:g}")
-        ax.legend(loc="upper right", fontsize=8)
-        ax.grid(True, alpha=0.3)
-        path = os.path.join(folder, f"friction_estimate_{mode}_scale{_scale_tag(scale)}.png")
-        fig.tight_layout()
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
-        written.append(path)
+        written.append(_finish(
+            fig, ax, "friction torque (mN m)",
+            f"reversal: friction estimate, {mode}, scale {scale:g}",
+            os.path.join(folder, f"friction_estimate_{mode}_scale{_scale_tag(scale)}.png")))
     return written
