@@ -98,6 +98,9 @@ def main(argv=None) -> int:
                         dest="scales", help="scale of the disturbance mode (repeatable)")
     parser.add_argument("--params", action="append", default=[],
                         help="ROS 2 parameter file overriding config/ (repeatable)")
+    parser.add_argument("--plant-params", action="append", default=[],
+                        help="parameter file changing the simulated plant only, not the "
+                             "controller's design model (robustness; repeatable)")
     parser.add_argument("--adapt-cycles", type=int, default=0,
                         help="back-and-forth motions with adaptation before each run")
     parser.add_argument("--sample-period", type=float, help="controller sample period (s)")
@@ -109,7 +112,7 @@ def main(argv=None) -> int:
     if args.adapt_cycles < 0:
         parser.error("--adapt-cycles must be >= 0")
     try:
-        setup = Setup.load(args.params)
+        setup = Setup.load(args.params, args.plant_params)
         scales = args.scales or [float(setup.controller["disturbance_bandwidth_scale"])]
         if any(not s > 0 for s in scales):
             parser.error("--disturbance-bandwidth-scale must be > 0")

@@ -52,6 +52,22 @@ def test_params_override_changes_the_plant(tmp_path):
     assert main(["--scenario", "reversal", "--mode", "linear", "--params", str(typo)]) == 2
 
 
+def test_plant_params_change_the_plant_but_not_the_design(tmp_path):
+    """--plant-params models a plant off its design model: same gains, other result."""
+    soft = tmp_path / "soft.yaml"
+    soft.write_text("plant_sim:\n  ros__parameters:\n    coupling:\n      stiffness: 3.92\n")
+    nominal, detuned = tmp_path / "nominal.json", tmp_path / "detuned.json"
+    assert main(["--scenario", "reversal", "--mode", "linear", "--json", str(nominal)]) == 0
+    assert main(["--scenario", "reversal", "--mode", "linear", "--plant-params", str(soft),
+                 "--json", str(detuned)]) == 0
+    a, b = (json.loads(p.read_text()) for p in (nominal, detuned))
+    assert b["plant"]["resonance_hz"] < a["plant"]["resonance_hz"]
+    assert b["runs"][0]["metrics"] != a["runs"][0]["metrics"]
+    from emps_control.scenario import Setup
+    setup = Setup.load(plant_overrides=[str(soft)])
+    assert setup.model.stiffness == Setup.load().model.stiffness != setup.plant.stiffness
+
+
 @pytest.mark.parametrize("argv", [["--mode", "bogus"], ["--scenario", "nowhere"],
                                   ["--adapt-cycles", "-1"]])
 def test_bad_options_fail_clearly(argv):
