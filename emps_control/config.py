@@ -40,14 +40,15 @@ def load_params(path: str | os.PathLike, node_name: str) -> dict:
     """Read the ``ros__parameters`` of ``node_name`` (or ``/**``) as a flat ``{'a.b': value}``.
 
     Keys are matched the way rcl does for the simple cases we use: the node's name with or
-    without a leading slash, and the ``/**`` wildcard (whose values the node's own override).
+    without a leading slash, the ``/**`` wildcard and ``/**/<node>`` (any namespace); later
+    ones override earlier ones.
     """
     with open(path, encoding="utf-8") as handle:
         document = yaml.safe_load(handle) or {}
     if not isinstance(document, dict):
         raise ValueError(f"{path}: not a ROS 2 parameter file (top level must be a mapping)")
     params: dict = {}
-    for key in ("/**", node_name, "/" + node_name.lstrip("/")):
+    for key in ("/**", "/**/" + node_name.lstrip("/"), node_name, "/" + node_name.lstrip("/")):
         section = document.get(key)
         if section is None:
             continue
