@@ -35,6 +35,7 @@ class Controller:
         self._pending = None
         self._structure = None
         self._m_frs = 0.0
+        self._f_d = 0.0
         self.last = None
         self.reset()
 
@@ -71,7 +72,39 @@ class Controller:
         self.friction_model.reset(keep_adapted=keep_adapted)
         self._structure = None
         self._m_frs = 0.0
+        self._f_d = 0.0
         self.last = None
+
+    def resync(self, motor_velocity: float, carriage_position: float,
+               keep_adapted: bool = True) -> None:
+        """Start again from a measurement (after a gap or a safe stop): no jump of the estimate.
+
+        Like :meth:`reset`, but the observer starts at the measured position and velocity
+        (coupling untwisted, screw at the motor's speed, torque and disturbance zero) instead of
+        at rest at x = 0, so the first correction does not see a huge innovation.
+        """
+        self.reset(keep_adapted=keep_adapted)
+        x = np.zeros(6)
+        phi = carriage_position / self.design.model.gear_ratio
+        x[1] = x[3] = phi
+        x[2] = x[4] = motor_velocity
+        self.observer.reset(x)
+
+    def hold_step(self) -> ControllerOutput:
+        """Step a sample whose measurement never came: the plant held the last command over it.
+
+        Prediction only, with exactly the input of the previous sample (the held ``u_servo``
+        and the same friction model injection); the friction model does not run. Returns the
+        held output (zero before the first step).
+        """
+        last = self.last
+        if last is None:
+            self.observer.predict(0.0, 0.0)
+            self.last = ControllerOutput(0.0, 0.0, self.observer.disturbance, 0.0, 0.0, "hold")
+            return self.last
+        self.observer.predict(last.u_observer, self._f_d)
+        self.last = last._replace(x_ed=self.observer.disturbance)
+        return self.last
 
     def step(self, motor_velocity: float | None, carriage_position: float | None,
              ref: ReferenceSample) -> ControllerOutput:
@@ -79,7 +112,8 @@ class Controller:
         d = self.design
         if self._pending is not None:
             self._strategy, self._pending = self._pending, None
-        if motor_velocity is not None and carriage_position is not None:
+        measured = motor_velocity is not None and carriage_position is not None
+        if measured:
             self.observer.correct(motor_velocity, carriage_position)
             position_error = ref.position - carriage_position
         else:
@@ -91,8 +125,8 @@ class Controller:
         self._transfer(structure, m_frs)
         self._m_frs = m_frs
         x_ed = self.observer.disturbance
-        if structure.uses_friction_model:
-            fm.adapt_step(ref.velocity, x_ed)
+        if structure.uses_friction_model and measured:
+            fm.adapt_step(ref.velocity, x_ed)     # not on a predicted (unmeasured) estimate
         # K_r y_r - K_p x_ep as one product on [x_e, y_r].
         z = self._feedback_operand
         z[:6] = self.observer.x
@@ -103,6 +137,7 @@ class Controller:
         u_servo = min(max(u_ctrl + law.u_feedforward, -d.saturation), d.saturation)
         u_observer = u_servo - law.u_feedforward
         self.observer.predict(u_observer, law.f_d)
+        self._f_d = law.f_d
         self.last = ControllerOutput(u_servo, u_observer, x_ed, m_frs, position_error,
                                      structure.name)
         return self.last

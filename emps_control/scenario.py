@@ -79,11 +79,35 @@ def load_force_of(scenario: str):
     return lambda t: 0.0
 
 
+def measurement_drops(fraction: float, seed: int = 0):
+    """Return ``lost(k)``: the seeded pattern of lost measurements of the plant's fault mode.
+
+    Exactly the plant node's ``fault.drop_measurement_fraction`` / ``fault.seed``: one uniform
+    number of ``numpy.random.default_rng(seed)`` per sample k >= 1, in order; sample k is lost
+    if it is below ``fraction``. Sample 0 (the start-up handshake) is never lost.
+    """
+    if not 0.0 <= fraction <= 1.0:
+        raise ValueError(f"drop fraction {fraction!r} must be in [0, 1]")
+    rng = np.random.default_rng(seed)
+    draws: list[float] = [1.0]
+
+    def lost(k: int) -> bool:
+        while len(draws) <= k:
+            draws.append(float(rng.random()))
+        return k > 0 and draws[k] < fraction
+
+    return lost
+
+
 def run(plant: PlantParams, controller: Controller, profile: Profile, load_force=None,
-        duration: float | None = None, drop=None) -> dict:
+        duration: float | None = None, drop=None, lost=None) -> dict:
     """Simulate the closed loop; returns per-sample arrays (SI units).
 
-    ``drop(k)`` returning True loses the measurement of sample k (prediction-only step).
+    ``drop(k)`` returning True makes the measurement of sample k invalid: the controller
+    still answers, with a prediction-only step (as the controller node answers a NaN
+    measurement). ``lost(k)`` returning True loses sample k altogether (as the plant node's
+    ``fault.drop_measurement_fraction``): no answer, the plant holds the previous command over
+    the sample and the controller predicts with it (``Controller.hold_step``).
     """
     ts = controller.design.sample_period
     if abs(plant.sample_period - ts) > 1e-15:
@@ -101,7 +125,9 @@ def run(plant: PlantParams, controller: Controller, profile: Profile, load_force
         sim.load_force = load_force(t)
         meas = sim.measure()
         ref = profile.sample(t)
-        if drop is not None and drop(k):
+        if lost is not None and lost(k):
+            result = controller.hold_step()
+        elif drop is not None and drop(k):
             result = controller.step(None, None, ref)
         else:
             result = controller.step(meas.motor_velocity, meas.carriage_position, ref)
@@ -143,4 +169,5 @@ def metrics(scenario: str, profile: Profile, data: dict, resolution: float) -> d
     return result
 
 
-__all__ = ["SCENARIOS", "Setup", "run", "metrics", "load_force_of", "load_params"]
+__all__ = ["SCENARIOS", "Setup", "run", "measurement_drops", "metrics", "load_force_of",
+           "load_params"]

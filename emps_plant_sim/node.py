@@ -14,7 +14,10 @@ Timing modes
 ``lockstep`` (default): publish sample k (time ``k * Ts``), wait for the ``command`` whose
 stamp equals that sample's stamp, step once with it, publish sample k + 1. The loop is driven by
 the command callback; a steady-clock timer of ``lockstep_timeout`` (s of wall time) is the
-watchdog: when it fires the plant holds the last command, steps and counts a lockstep miss.
+watchdog: when it fires the plant steps with the last command held and counts a lockstep miss;
+once the missed samples span ``command_timeout`` of sim time (5 samples by default) it commands
+0 V (zero motor torque: the controller is gone or stuck) until a command answers the current
+sample.
 Commands with another stamp are counted late and ignored, a re-sent answer to the sample just
 stepped counts as a duplicate. Start-up handshake: until the first command after start or
 reset arrives there is nothing to hold, and the first sample may have gone out before the
@@ -26,7 +29,19 @@ Lockstep reproduces the offline ``scenario.run`` sample by sample.
 ``realtime``: a steady-clock timer at the sample period steps the plant with zero-order hold
 on the latest command; a command whose stamp is not the latest sample's is counted late (it is
 still applied if newer than the held one), a sample stepped without its own command counts as
-a deadline miss.
+a deadline miss. The command watchdog: after ``command_timeout`` (default 5 ms = 5 samples) of
+wall time without a valid command the plant commands 0 V (zero motor torque), counts a trip in
+``watchdog_trips`` and publishes ``plant_state`` at once; after a trip only a command that
+answers a sample at most ``command_timeout`` old is accepted again (a returning controller must
+have re-synchronised to the plant's stamps, stale queued commands are not applied).
+
+Invalid commands (no joint ``motor``, effort and name of different length, non-finite
+``u_servo``, ``|u_servo|`` beyond ``amplifier.saturation``) are rejected, counted in
+``invalid_commands`` and warned about (throttled, the warning says what was wrong); the held
+command stays. Fault injection: ``fault.drop_measurement_fraction`` (seeded by ``fault.seed``)
+does not publish that fraction of the measurements (never sample 0); the plant steps on with
+the held command (lockstep does not wait for an answer to a sample it never sent), counted in
+``dropped_measurements``; ``scenario.measurement_drops`` gives the same pattern offline.
 
 The plant advances only when started: with ``autostart`` (default true) as soon as the loop is
 closed (a ``command`` publisher and a ``measurement`` subscriber are matched; in ``realtime``
@@ -41,7 +56,7 @@ topic             type                                 QoS
 ================  ===================================  ====================================
 ``measurement``   sensor_msgs/JointState (out)         reliable, keep last 10, volatile
 ``command``       sensor_msgs/JointState (in)          reliable, keep last 10, volatile
-``ground_truth``  sensor_msgs/JointState (out)         reliable, keep last 100, volatile
+``ground_truth``  sensor_msgs/JointState (out)         reliable, keep last 1000, volatile
 ``plant_state``   diagnostic_msgs/DiagnosticArray      reliable, keep last 1, transient local
 ``/clock``        rosgraph_msgs/Clock (out)            best effort, keep last 1, volatile
 ================  ===================================  ====================================
@@ -69,6 +84,7 @@ import os
 import sys
 import time
 
+import numpy as np
 import rclpy
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -97,7 +113,7 @@ CONFIG = "plant"
 TIMING_MODES = ("lockstep", "realtime")
 LOOP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                       reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
-TRACE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+TRACE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                        reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.VOLATILE)
 STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
@@ -169,6 +185,9 @@ PARAMETERS = {
 NODE_DEFAULTS = {
     "timing_mode": "lockstep",
     "lockstep_timeout": 1.0,
+    "command_timeout": 0.005,
+    "fault.drop_measurement_fraction": 0.0,
+    "fault.seed": 0,
     "autostart": True,
     "publish_clock": True,
     "disturbance.step_force": 0.0,
@@ -181,6 +200,17 @@ PARAMETERS.update({
     "lockstep_timeout": Spec("Wall time to wait for a command in lockstep; then the last "
                              "command is held and a miss counted (s)", 1e-3, 3600.0,
                              read_only=False),
+    "command_timeout": Spec("Time without a valid command after which the watchdog commands "
+                            "u_servo = 0 V (zero motor torque) until a command answers the "
+                            "current sample: wall time in realtime, sim time of missed "
+                            "samples in lockstep (s)", 1e-4, 3600.0,
+                            read_only=False),
+    "fault.drop_measurement_fraction": Spec(
+        "Fault injection: fraction of samples whose measurement is not published (seeded; "
+        "the plant steps on with the held command, in lockstep without waiting) (-)",
+        0.0, 1.0, read_only=False),
+    "fault.seed": Spec("Seed of the lost-measurement pattern, as scenario.measurement_drops "
+                       "(-)", 0, 2**31 - 1),
     "autostart": Spec("Start stepping once the loop is closed (a controller is connected); "
                       "false: wait for ~/start (bool)"),
     "publish_clock": Spec("Publish the sim time on /clock (bool); remap /clock per drive"),
@@ -244,12 +274,16 @@ class PlantSimNode(Node):
         if abs(self.period_ns * 1e-9 - self.params.sample_period) > 1e-15:
             raise PlantNodeError(f"sample_period {self.params.sample_period!r} s is not a "
                                  "whole number of nanoseconds (stamps would drift)")
-        for name in ("disturbance.step_force", "disturbance.step_time", "lockstep_timeout"):
+        for name in ("disturbance.step_force", "disturbance.step_time", "lockstep_timeout",
+                     "command_timeout", "fault.drop_measurement_fraction"):
             reason = self._check(name, get(name).value)
             if reason:
                 raise PlantNodeError(reason)
         self.step_force = float(get("disturbance.step_force").value)
         self.step_time = float(get("disturbance.step_time").value)
+        self.command_timeout = float(get("command_timeout").value)
+        self.drop_fraction = float(get("fault.drop_measurement_fraction").value)
+        self.fault_seed = int(get("fault.seed").value)
         self.sim = PlantSimulator(self.params)
         self.running = False
         self._reset_counters()
@@ -297,9 +331,16 @@ class PlantSimNode(Node):
     @staticmethod
     def _check(name: str, value) -> str:
         """Return why ``value`` is bad for the run-time parameter ``name`` ('' if it is fine)."""
-        if name in ("disturbance.step_force", "disturbance.step_time", "lockstep_timeout"):
+        if name in ("disturbance.step_force", "disturbance.step_time", "lockstep_timeout",
+                    "command_timeout", "fault.drop_measurement_fraction"):
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                return f"{name} = {value!r}: must be a number"
             if not math.isfinite(value):
                 return f"{name} = {value!r}: must be finite"
+            if name == "command_timeout" and value <= 0:
+                return f"{name} = {value!r}: must be > 0 (s of wall time)"
+            if name == "fault.drop_measurement_fraction" and not 0.0 <= value <= 1.0:
+                return f"{name} = {value!r}: must be in [0, 1]"
             if name == "disturbance.step_time" and value < 0:
                 return f"{name} = {value!r}: must be >= 0 (s of sim time)"
             if name == "lockstep_timeout" and value <= 0:
@@ -318,6 +359,10 @@ class PlantSimNode(Node):
                 self.step_time = float(parameter.value)
             elif parameter.name == "lockstep_timeout" and self._watchdog is not None:
                 self._arm_watchdog(self._watchdog_period(float(parameter.value)))
+            elif parameter.name == "command_timeout":
+                self.command_timeout = float(parameter.value)
+            elif parameter.name == "fault.drop_measurement_fraction":
+                self.drop_fraction = float(parameter.value)
         return SetParametersResult(successful=True)
 
     # -- loop -------------------------------------------------------------------------------
@@ -333,9 +378,17 @@ class PlantSimNode(Node):
         self.invalid_commands = 0
         self.duplicate_commands = 0
         self.reoffers = 0
+        self.dropped_measurements = 0
+        self.watchdog_trips = 0
+        self.watchdog_trip_delay = 0.0   # s wall time from the last valid command to the trip
+        self._tripped = False    # commanding 0 V until a command answers the current sample
+        self._armed = False      # a command was accepted since start / reset
+        self._last_command_wall = time.monotonic()
+        self._drop_rng = np.random.default_rng(self.fault_seed)
         self._closed = False    # lockstep: the loop has answered a sample since start / reset
         self.watchdog = "idle"
         self.u_held = 0.0
+        self._missed_in_row = 0
         self.u_stamp_ns = -1
         self._answered = False
         self._rate_mark = (time.monotonic(), 0)
@@ -346,17 +399,34 @@ class PlantSimNode(Node):
         """Stamp of the current (last published) sample in ns."""
         return self.sim.samples * self.period_ns
 
-    def _publish_sample(self) -> None:
-        """Set F_l(t_k) and publish sample k: measurement (the loop waits for it), /clock, truth."""
+    def _lose_sample(self) -> bool:
+        """Whether the fault mode loses the measurement of the current sample (k >= 1).
+
+        One draw per sample k >= 1, in order, as ``scenario.measurement_drops``.
+        """
+        if self.sim.samples == 0:
+            return False
+        return bool(self._drop_rng.random() < self.drop_fraction)
+
+    def _publish_sample(self, reoffer: bool = False) -> bool:
+        """Set F_l(t_k) and publish sample k: measurement (the loop waits for it), /clock, truth.
+
+        Returns False if the fault mode lost the measurement (/clock and truth still go out).
+        """
         sim = self.sim
         sim.load_force = self.load_force(sim.time)
         stamp = stamp_of(self.stamp_ns)
         self._answered = False
-        meas = sim.measure()
-        msg = JointState(name=["motor", "carriage"], position=[NAN, meas.carriage_position],
-                         velocity=[meas.motor_velocity, NAN])
-        msg.header.stamp = stamp
-        self._pub_measurement.publish(msg)
+        lost = not reoffer and self._lose_sample()
+        if lost:
+            self.dropped_measurements += 1
+        else:
+            meas = sim.measure()
+            msg = JointState(name=["motor", "carriage"],
+                             position=[NAN, meas.carriage_position],
+                             velocity=[meas.motor_velocity, NAN])
+            msg.header.stamp = stamp
+            self._pub_measurement.publish(msg)
         if self._pub_clock is not None:
             self._pub_clock.publish(ClockMsg(clock=stamp))
         t = sim.truth()
@@ -367,11 +437,18 @@ class PlantSimNode(Node):
             effort=[t.motor_torque, t.friction_torque, t.load_force])
         truth.header.stamp = stamp
         self._pub_truth.publish(truth)
+        return not lost
 
     def _advance(self) -> None:
-        """Step one sample with the held command and publish the next sample."""
-        self.sim.step(self.u_held)
-        self._publish_sample()
+        """Step one sample with the held command and publish the next sample.
+
+        In lockstep a lost measurement is not waited for: the plant steps on with the held
+        command until a sample's measurement goes out.
+        """
+        while True:
+            self.sim.step(self.u_held)
+            if self._publish_sample() or self.timing_mode != "lockstep":
+                return
 
     def _try_autostart(self) -> None:
         if self.running:
@@ -388,7 +465,8 @@ class PlantSimNode(Node):
         self.running = True
         self.watchdog = "ok"
         self._rate_mark = (time.monotonic(), self.sim.samples)
-        self._publish_sample()
+        self._last_command_wall = time.monotonic()
+        self._publish_sample(reoffer=True)
         if self.timing_mode == "lockstep":
             self._arm_watchdog(self._watchdog_period())
         else:
@@ -408,22 +486,60 @@ class PlantSimNode(Node):
             self.destroy_timer(self._watchdog)
         self._watchdog = self.create_timer(timeout, self._on_timeout, clock=self._steady)
 
-    def _command_value(self, msg: JointState) -> float | None:
-        """u_servo of a command message, or None (counted invalid) if it has none."""
+    def _command_problem(self, msg: JointState) -> tuple[float | None, str]:
+        """(u_servo, '') of a command message, or (None, what is wrong with it)."""
+        names = list(msg.name)
         index = 0
-        if msg.name:
-            try:
-                index = list(msg.name).index("motor")
-            except ValueError:
-                index = -1
-        if 0 <= index < len(msg.effort) and math.isfinite(msg.effort[index]):
-            return float(msg.effort[index])
+        if names:
+            if "motor" not in names:
+                return None, f"no joint 'motor' in name {names}"
+            index = names.index("motor")
+            if len(msg.effort) != len(names):
+                return None, f"{len(msg.effort)} effort value(s) for {len(names)} name(s)"
+        if index >= len(msg.effort):
+            return None, "no effort value"
+        u = msg.effort[index]
+        if not math.isfinite(u):
+            return None, f"u_servo = {u!r} is not finite"
+        limit = self.params.saturation
+        if abs(u) > limit * (1.0 + 1e-9):
+            return None, f"u_servo = {u!r} V is outside the amplifier range +-{limit:g} V"
+        return float(u), ""
+
+    def _command_value(self, msg: JointState) -> float | None:
+        """u_servo of a command message, or None (counted invalid, warned) if it is bad."""
+        u, problem = self._command_problem(msg)
+        if u is not None:
+            return u
         self.invalid_commands += 1
-        if self.invalid_commands == 1 or self.invalid_commands % 1000 == 0:
-            self.get_logger().warning(
-                f"invalid command (no finite effort for 'motor'): name {list(msg.name)}, "
-                f"effort {list(msg.effort)}; {self.invalid_commands} so far")
+        self.get_logger().warning(
+            f"invalid command rejected (stamp {ns_of(msg.header.stamp) * 1e-9:.6f} s): "
+            f"{problem}; {self.invalid_commands} so far", throttle_duration_sec=1.0)
         return None
+
+    def _trip(self, reason: str) -> None:
+        """Watchdog: command 0 V (zero motor torque) until a command answers the sample."""
+        self.u_held = 0.0
+        self.watchdog = f"timeout, u_servo = 0 V ({reason})"
+        if not self._tripped:
+            self._tripped = True
+            self.watchdog_trips += 1
+            self.watchdog_trip_delay = time.monotonic() - self._last_command_wall
+            self.get_logger().warning(
+                f"command watchdog at sample {self.sim.samples}: {reason}; motor torque "
+                f"commanded to zero until a command answers the current sample")
+            self._publish_state()
+
+    def _accepted(self, u: float, ns: int) -> None:
+        self.u_held, self.u_stamp_ns = u, ns
+        self._missed_in_row = 0
+        self._last_command_wall = time.monotonic()
+        self._armed = True
+        if self._tripped:
+            self._tripped = False
+            self.get_logger().info(f"command for the current sample {self.sim.samples} again: "
+                                   "control resumed")
+        self.watchdog = "ok"
 
     def _on_command(self, msg: JointState) -> None:
         ns = ns_of(msg.header.stamp)
@@ -439,11 +555,15 @@ class PlantSimNode(Node):
                 self.get_logger().warning(
                     f"late command for t = {ns * 1e-9:.6f} s at sample {self.sim.samples} "
                     f"(t = {self.sim.time:.6f} s); {self.late_commands} so far")
-            # Realtime holds the latest command: a late one still replaces an older one.
-            if self.running and self.timing_mode == "realtime" and ns > self.u_stamp_ns:
-                self.u_held, self.u_stamp_ns = u, ns
+            # Realtime holds the latest command: a late one still replaces an older one
+            # (after a watchdog trip only if it answers a sample at most command_timeout old:
+            # a stale queued command does not resume control).
+            fresh = self.stamp_ns - ns <= self.command_timeout * 1e9
+            if self.running and self.timing_mode == "realtime" and ns > self.u_stamp_ns \
+                    and (fresh or not self._tripped):
+                self._accepted(u, ns)
             return
-        self.u_held, self.u_stamp_ns = u, ns
+        self._accepted(u, ns)
         self._answered = True
         if self.timing_mode == "lockstep":
             self.watchdog = "ok"
@@ -464,24 +584,33 @@ class PlantSimNode(Node):
             if self.reoffers == 1 or self.reoffers % 50 == 0:
                 self.get_logger().info(f"no answer to sample {self.sim.samples} yet; "
                                        f"offering it again ({self.reoffers})")
-            self._publish_sample()
+            self._publish_sample(reoffer=True)
             return
         self.lockstep_misses += 1
-        self.watchdog = "timeout, holding the last command"
+        self._missed_in_row += 1
+        # A miss holds the last command; once the missed samples span command_timeout of sim
+        # time the watchdog commands 0 V (the controller is gone or stuck).
+        if self._missed_in_row * self.sim.params.sample_period >= self.command_timeout - 1e-12:
+            self._trip(f"no command for {self._missed_in_row} sample(s), each within "
+                       f"{self.get_parameter('lockstep_timeout').value:g} s")
+        else:
+            self.watchdog = "holding the last command"
         if self.lockstep_misses == 1 or self.lockstep_misses % 100 == 0:
             self.get_logger().warning(
                 f"no command for sample {self.sim.samples} (t = {self.sim.time:.6f} s) within "
-                f"{self.get_parameter('lockstep_timeout').value:g} s: holding u = "
-                f"{self.u_held:g} V; {self.lockstep_misses} miss(es)")
+                f"{self.get_parameter('lockstep_timeout').value:g} s: u = {self.u_held:g} V; "
+                f"{self.lockstep_misses} miss(es)")
             self._publish_state()
         self._advance()
 
     def _on_tick(self) -> None:
         if not self._answered:
             self.deadline_misses += 1
-            self.watchdog = "holding the last command"
-        else:
-            self.watchdog = "ok"
+            if not self._tripped:
+                self.watchdog = "holding the last command"
+        if self._armed and not self._tripped \
+                and time.monotonic() - self._last_command_wall > self.command_timeout:
+            self._trip(f"no valid command for more than {self.command_timeout:g} s")
         self._advance()
 
     # -- services ---------------------------------------------------------------------------
@@ -507,7 +636,7 @@ class PlantSimNode(Node):
         self._reset_counters()
         if self.running:
             self.watchdog = "ok"
-            self._publish_sample()
+            self._publish_sample(reoffer=True)
             if self._watchdog is not None:
                 self._arm_watchdog(self._watchdog_period())
         response.success = True
@@ -546,6 +675,11 @@ class PlantSimNode(Node):
                 _kv("invalid_commands", self.invalid_commands),
                 _kv("duplicate_commands", self.duplicate_commands),
                 _kv("reoffers", self.reoffers),
+                _kv("dropped_measurements", self.dropped_measurements),
+                _kv("watchdog_trips", self.watchdog_trips),
+                _kv("watchdog_tripped", self._tripped),
+                _kv("watchdog_trip_delay", self.watchdog_trip_delay),
+                _kv("command_timeout", self.command_timeout),
                 _kv("watchdog", self.watchdog),
                 _kv("u_held", self.u_held),
                 _kv("load_force", self.sim.load_force),

@@ -31,6 +31,18 @@ def pytest_configure(config):
     config.addinivalue_line("markers", "slow: takes more than a few seconds")
 
 
+def pytest_collection_modifyitems(config, items):
+    """Give tests that run node processes one rerun (pytest-rerunfailures).
+
+    They depend on DDS discovery and process start-up timing, which on a loaded 2-core CI
+    machine occasionally exceeds a wait; a real failure still fails both attempts, and the
+    rerun is reported in the summary ("R"), so flakes stay visible.
+    """
+    for item in items:
+        if item.get_closest_marker("ros") and not item.get_closest_marker("flaky"):
+            item.add_marker(pytest.mark.flaky(reruns=1, reruns_delay=2))
+
+
 @pytest.fixture(scope="session", autouse=True)
 def ros_domain_id():
     """Isolate the session's ROS graph in ``os.environ``; yield the domain id, restore at end."""

@@ -31,8 +31,16 @@ services); ``sample_period``, ``design_model_file``, ``lqr.*``, ``lqe.*`` and
 ``friction_model.adaptation_time_constant`` are read-only. Bad values are rejected with the
 core's reason and the value stays as it was.
 
+Input checks and the safe output (README, "Reliability"): invalid measurements, references
+and stamps are rejected, counted in ``controller_state`` and warned about (throttled); a sample
+without a valid measurement is a prediction-only step (a missing one: ``Controller.hold_step``
+with the held command), more than ``limits.max_prediction_samples`` in a row give 0 V until a
+valid measurement returns, which re-initialises the observer from it (``Controller.resync``),
+as does joining a running plant. ``limits.*`` and ``resync.keep_adapted`` are node parameters.
+
 Services: ``~/set_enable`` and ``~/set_adapt`` (std_srvs/SetBool, the message says what changed,
-e.g. ``adapt: false -> true``), ``~/reset_friction_model`` (std_srvs/Trigger: ``M_S+-`` back to
+e.g. ``adapt: false -> true``; ``set_adapt true`` while enable is false is refused),
+``~/reset_friction_model`` (std_srvs/Trigger: ``M_S+-`` back to
 their initial values, adaptation filter cleared).
 """
 
@@ -63,6 +71,7 @@ from trajectory_msgs.msg import JointTrajectory
 
 from emps_control import compensation as comp
 from emps_control.config import load_config
+from emps_control.controller import ControllerOutput
 from emps_control.design import DesignError, DesignSettings, design
 from emps_control.friction_model import FrictionModelError, FrictionModelParams
 from emps_control.reference import ReferenceSample
@@ -76,7 +85,20 @@ LOOP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
 TRACE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
                        reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.VOLATILE)
+SAFE_OUTPUT = ControllerOutput(0.0, 0.0, 0.0, 0.0, 0.0, "safe_stop")
 MAX_PENDING = 100   # unpaired measurements / references kept (older ones are dropped)
+STALE_WINDOW = 0.1  # s: a stamp at most this far back (and not 0) is a stale message, not a reset
+FUTURE_WINDOW = 1.0  # s: a stamp further ahead than this is rejected ...
+FUTURE_CONFIRM = 3   # ... unless this many in a row go on from each other (a clock jump)
+NODE_DEFAULTS = {
+    "limits.travel": 0.5,
+    "limits.measured_position": 1.0,
+    "limits.max_motor_velocity": 1000.0,
+    "limits.max_velocity": 2.0,
+    "limits.max_acceleration": 100.0,
+    "limits.max_prediction_samples": 20,
+    "resync.keep_adapted": True,
+}
 
 
 class ControllerNodeError(RuntimeError):
@@ -140,6 +162,22 @@ PARAMETERS = {
                                   read_only=False),
     "friction_model.adapt": Spec("Friction model input adapt: adapt M_S+- (bool)",
                                  read_only=False),
+    "limits.travel": Spec("A reference position beyond +- this is rejected (m)", 1e-3, 100.0,
+                          read_only=False),
+    "limits.measured_position": Spec("A measured carriage position beyond +- this is rejected "
+                                     "(m)", 1e-3, 100.0, read_only=False),
+    "limits.max_motor_velocity": Spec("A measured motor velocity beyond +- this is rejected "
+                                      "(rad/s)", 1.0, 1.0e5, read_only=False),
+    "limits.max_velocity": Spec("A reference velocity beyond +- this is rejected (m/s)",
+                                1e-3, 100.0, read_only=False),
+    "limits.max_acceleration": Spec("A reference acceleration beyond +- this is rejected "
+                                    "(m/s^2)", 1e-3, 1.0e4, read_only=False),
+    "limits.max_prediction_samples": Spec(
+        "Consecutive samples without a valid measurement that are bridged by prediction-only "
+        "observer steps; after that the command is 0 V until a valid measurement returns "
+        "(samples)", 0, 100000, read_only=False),
+    "resync.keep_adapted": Spec("Keep the adapted M_S+- when the plant resets or restarts "
+                                "(bool)", read_only=False),
 }
 
 
@@ -203,6 +241,18 @@ class ControllerNode(Node):
         self.samples = 0
         self.dropped = 0
         self.resets = 0
+        self.resyncs = 0
+        self.rejected = {"measurements": 0, "references": 0, "stamps": 0}
+        self.last_rejection = ""
+        self.predicted_samples = 0     # answered with a prediction-only step (bad measurement)
+        self.missing_samples = 0       # never received (the plant held the last command)
+        self.safe_stop_samples = 0     # answered with the safe output 0 V
+        self.safe_stop = False
+        self._bad_run = 0              # consecutive samples without a valid measurement
+        self._future: list[int] = []
+        self._last_ref = None          # (stamp ns, ReferenceSample, next point or None)
+        self._next_ref = None
+        self.period_ns = round(self.controller.design.sample_period * 1e9)
 
         self._pub_command = self.create_publisher(JointState, "command", LOOP_QOS)
         self._pub_state = self.create_publisher(DiagnosticArray, "controller_state", TRACE_QOS)
@@ -238,9 +288,43 @@ class ControllerNode(Node):
                     descriptor.floating_point_range = [FloatingPointRange(
                         from_value=spec.low, to_value=spec.high, step=0.0)]
             self.declare_parameter(name, default, descriptor)
+        for name, default in NODE_DEFAULTS.items():
+            spec = PARAMETERS[name]
+            descriptor = ParameterDescriptor(description=spec.description,
+                                             read_only=spec.read_only)
+            if isinstance(default, float):
+                descriptor.floating_point_range = [FloatingPointRange(
+                    from_value=spec.low, to_value=spec.high, step=0.0)]
+            elif isinstance(default, int) and not isinstance(default, bool):
+                descriptor.integer_range = [IntegerRange(
+                    from_value=int(spec.low), to_value=int(spec.high), step=0)]
+            self.declare_parameter(name, default, descriptor)
+        self._limits = {name: self.get_parameter(name).value for name in NODE_DEFAULTS}
+
+    @staticmethod
+    def _check_limit(name: str, value) -> str:
+        """Why ``value`` is bad for the node parameter ``name`` ('' if fine)."""
+        default = NODE_DEFAULTS[name]
+        if isinstance(default, bool):
+            return "" if isinstance(value, bool) else f"{name} = {value!r}: must be a bool"
+        if isinstance(value, bool) or not isinstance(value, type(default)):
+            return f"{name} = {value!r}: must be {type(default).__name__}"
+        if not math.isfinite(value):
+            return f"{name} = {value!r}: must be finite"
+        spec = PARAMETERS[name]
+        if not spec.low <= value <= spec.high:
+            return f"{name} = {value!r}: must be in [{spec.low:g}, {spec.high:g}]"
+        return ""
 
     def _on_set_parameters(self, parameters) -> SetParametersResult:
         """Validate all changes with the core, then apply them together (or none)."""
+        limits = dict(self._limits)
+        for p in parameters:
+            if p.name in limits:
+                reason = self._check_limit(p.name, p.value)
+                if reason:
+                    return SetParametersResult(successful=False, reason=reason)
+                limits[p.name] = p.value
         ours = [p for p in parameters if p.name in self._flat]    # not use_sim_time etc.
         flat = dict(self._flat)
         flat.update({p.name: p.value for p in ours})
@@ -272,12 +356,17 @@ class ControllerNode(Node):
             fm.params = new_fm
             fm.enable, fm.adapt = new_fm.enable, new_fm.adapt
         self._flat = flat
+        self._limits = limits
         return SetParametersResult(successful=True)
 
     # -- loop -------------------------------------------------------------------------------
 
     def _on_measurement(self, msg: JointState) -> None:
         ns = ns_of(msg.header.stamp)
+        verdict = self._check_stamp(ns)
+        if verdict:
+            self._reject("stamps", f"measurement stamp {ns * 1e-9:.9f} s {verdict}")
+            return
         if self._last_meas_ns is not None and ns < self._last_meas_ns:
             self._plant_reset(ns)
         self._last_meas_ns = ns
@@ -286,10 +375,66 @@ class ControllerNode(Node):
             if self._last_command is not None:
                 self._pub_command.publish(self._last_command)
             return
-        names = list(msg.name)
-        self._meas[ns] = (_value(msg.velocity, names, "motor", 0),
-                          _value(msg.position, names, "carriage", 1), msg.header.stamp)
+        values, problem = self._measurement_values(msg)
+        if problem:
+            self._reject("measurements", f"measurement at {ns * 1e-9:.6f} s: {problem}; "
+                         "prediction-only observer step")
+        self._meas[ns] = (values, msg.header.stamp)
         self._try_step(ns)
+
+    def _check_stamp(self, ns: int) -> str:
+        """'' if the stamp may be processed, else why not (from the past, far future, off grid).
+
+        Going back to 0 (a plant reset or restart) or by more than ``STALE_WINDOW`` (a clock
+        jump back) is a new run; going back less is a stale message. More than
+        ``FUTURE_WINDOW`` ahead is rejected unless ``FUTURE_CONFIRM`` such stamps in a row go
+        on from each other (the clock really jumped).
+        """
+        if ns % self.period_ns:
+            return f"is not on the sample grid ({self.period_ns} ns)"
+        last = self._last_meas_ns
+        if last is None:
+            return ""
+        if ns < last and ns != 0 and last - ns <= STALE_WINDOW * 1e9:
+            return f"is from the past ({(last - ns) * 1e-9:.6f} s before the last one)"
+        if ns - last > FUTURE_WINDOW * 1e9:
+            run = self._future
+            if run and 0 < ns - run[-1] <= FUTURE_WINDOW * 1e9:
+                run.append(ns)
+            else:
+                run[:] = [ns]
+            if len(run) < FUTURE_CONFIRM:
+                return f"is far in the future ({(ns - last) * 1e-9:.6f} s after the last one)"
+        self._future = []
+        return ""
+
+    def _measurement_values(self, msg: JointState) -> tuple[tuple | None, str]:
+        """((motor velocity, carriage position), '') or (None, what is wrong)."""
+        names = list(msg.name)
+        if "motor" not in names or "carriage" not in names:
+            return None, f"joint names {names} lack 'motor' / 'carriage'"
+        if len(msg.velocity) != len(names) or len(msg.position) != len(names):
+            return None, (f"{len(msg.position)} position(s), {len(msg.velocity)} velocity(ies) "
+                          f"for {len(names)} name(s)")
+        velocity = msg.velocity[names.index("motor")]
+        position = msg.position[names.index("carriage")]
+        if not (math.isfinite(velocity) and math.isfinite(position)):
+            return None, f"motor velocity {velocity!r}, carriage position {position!r}"
+        limits = self._limits
+        if abs(position) > limits["limits.measured_position"]:
+            return None, (f"carriage position {position!r} m beyond "
+                          f"+-{limits['limits.measured_position']:g} m")
+        if abs(velocity) > limits["limits.max_motor_velocity"]:
+            return None, (f"motor velocity {velocity!r} rad/s beyond "
+                          f"+-{limits['limits.max_motor_velocity']:g} rad/s")
+        return (float(velocity), float(position)), ""
+
+    def _reject(self, what: str, reason: str) -> None:
+        """Count a rejected input and warn (throttled) what was wrong with it."""
+        self.rejected[what] += 1
+        self.last_rejection = reason
+        self.get_logger().warning(f"rejected {reason} ({self.rejected[what]} {what} so far)",
+                                  throttle_duration_sec=1.0)
 
     def _on_reference(self, msg: JointTrajectory) -> None:
         ns = ns_of(msg.header.stamp)
@@ -301,16 +446,35 @@ class ControllerNode(Node):
             return          # a repeated reference of a sample already stepped
         ref = self._parse_reference(msg)
         if ref is None:
-            self.dropped += 1
-            return
+            ref = self._substitute_reference(ns)
+        else:
+            self._last_ref = (ns, ref, self._next_ref)
         self._refs[ns] = ref
         self._try_step(ns)
+
+    def _substitute_reference(self, ns: int) -> ReferenceSample:
+        """Return a reference for a sample whose reference was invalid: no NaN, no jump.
+
+        The previous message's second point (the profile at this sample, jerk 0) if that
+        message was for the sample before, else the last valid position at rest.
+        """
+        if self._last_ref is None:
+            return ReferenceSample(0.0, 0.0, 0.0, 0.0)
+        last_ns, last, following = self._last_ref
+        if ns - last_ns == self.period_ns and following is not None:
+            ref = ReferenceSample(following[0], following[1], following[2], 0.0)
+        else:
+            ref = ReferenceSample(last.position, 0.0, 0.0, 0.0)
+        self._last_ref = (ns, ref, None)
+        return ref
 
     def _parse_reference(self, msg: JointTrajectory) -> ReferenceSample | None:
         """Return the reference of the stamp (jerk rebuilt as (a1 - a0) / Ts), None if bad."""
         names = list(msg.joint_names)
-        index = names.index("carriage") if "carriage" in names else (0 if not names else None)
+        index = names.index("carriage") if "carriage" in names else None
+        problem = "" if index is not None else f"joint names {names} lack 'carriage'"
         ref = None
+        self._next_ref = None
         try:
             if index is not None:
                 p0 = msg.points[0]
@@ -320,21 +484,38 @@ class ControllerNode(Node):
                     p1 = msg.points[1]
                     dt_ns = _duration_ns(p1.time_from_start) - _duration_ns(p0.time_from_start)
                     jerk = (p1.accelerations[index] - a0) / (dt_ns / 1e9)
+                    self._next_ref = (float(p1.positions[index]), float(p1.velocities[index]),
+                                      float(p1.accelerations[index]))
                 ref = ReferenceSample(float(p0.positions[index]), float(p0.velocities[index]),
                                       float(a0), float(jerk))
         except (IndexError, ZeroDivisionError):
-            ref = None
-        if ref is None or not all(math.isfinite(v) for v in ref):
-            self.get_logger().warning("invalid reference (need joint 'carriage', two points with "
-                                      "finite positions, velocities, accelerations)",
-                                      throttle_duration_sec=5.0)
+            problem = "need two points with positions, velocities, accelerations of 'carriage'"
+        limits = self._limits
+        if ref is not None:
+            values = list(ref) + list(self._next_ref or ())
+            if not all(math.isfinite(v) for v in values):
+                problem = f"non-finite values {values}"
+            elif abs(ref.position) > limits["limits.travel"]:
+                problem = (f"position {ref.position!r} m beyond the travel "
+                           f"+-{limits['limits.travel']:g} m")
+            elif abs(ref.velocity) > limits["limits.max_velocity"]:
+                problem = (f"velocity {ref.velocity!r} m/s beyond "
+                           f"+-{limits['limits.max_velocity']:g} m/s")
+            elif abs(ref.acceleration) > limits["limits.max_acceleration"]:
+                problem = (f"acceleration {ref.acceleration!r} m/s^2 beyond "
+                           f"+-{limits['limits.max_acceleration']:g} m/s^2")
+        if problem:
+            self._next_ref = None
+            self._reject("references", f"reference at {ns_of(msg.header.stamp) * 1e-9:.6f} s: "
+                         f"{problem}; using the predicted / held reference")
             return None
         return ref
 
     def _plant_reset(self, ns: int) -> None:
         """Start over: the measurement stamp went back, a new plant run begins at ``ns``."""
         self.resets += 1
-        self.controller.reset()
+        keep = bool(self._limits["resync.keep_adapted"])
+        self.controller.reset(keep_adapted=keep)
         self._meas.clear()
         ref = self._refs.get(ns)
         self._refs.clear()
@@ -344,8 +525,13 @@ class ControllerNode(Node):
             self._refs[ns] = ref
         self._last_step_ns = None
         self._last_command = None
-        self.get_logger().info(f"measurement time went back to {ns * 1e-9:.6f} s (plant reset): "
-                               "observer and friction filter reset, adapted M_S+- kept")
+        self._last_ref = None
+        self._bad_run = 0
+        self.safe_stop = False
+        self.get_logger().info(
+            f"measurement time went back to {ns * 1e-9:.6f} s (plant reset, restart or clock "
+            f"jump): observer and friction filter reset, adapted M_S+- "
+            f"{'kept' if keep else 'back to their initial values'}")
 
     def _try_step(self, ns: int) -> None:
         if ns not in self._meas or ns not in self._refs:
@@ -354,7 +540,7 @@ class ControllerNode(Node):
                     del pending[min(pending)]
                     self.dropped += 1
             return
-        motor_velocity, carriage_position, stamp = self._meas.pop(ns)
+        values, stamp = self._meas.pop(ns)
         ref = self._refs.pop(ns)
         for pending in (self._meas, self._refs):
             for old in [s for s in pending if s < ns]:
@@ -363,16 +549,58 @@ class ControllerNode(Node):
         if self._last_step_ns is not None and ns <= self._last_step_ns:
             self.dropped += 1
             return
-        self._last_step_ns = ns
-        if motor_velocity is None or carriage_position is None:
-            motor_velocity = carriage_position = None
-        out = self.controller.step(motor_velocity, carriage_position, ref)
+        previous, self._last_step_ns = self._last_step_ns, ns
+        limit = int(self._limits["limits.max_prediction_samples"])
+        keep = bool(self._limits["resync.keep_adapted"])
+        controller = self.controller
+        # Samples whose measurement never came: the plant held the last command over them.
+        missing = 0 if previous is None else (ns - previous) // self.period_ns - 1
+        if missing > 0:
+            self.missing_samples += missing
+            self._bad_run += missing
+            if not self.safe_stop and self._bad_run <= limit:
+                for _ in range(missing):
+                    controller.hold_step()
+        if values is None:
+            self._bad_run += 1
+            if self._bad_run > limit:
+                self._enter_safe_stop()
+                out = None
+            else:
+                self.predicted_samples += 1
+                out = controller.step(None, None, ref)
+        else:
+            if previous is None and ns != 0 or self._bad_run > limit or self.safe_stop:
+                # Joining a running plant, a gap too long to bridge, or back from the safe
+                # stop: start from the measurement, so the estimate does not jump.
+                self.resyncs += 1
+                controller.resync(*values, keep_adapted=keep)
+                if self.safe_stop:
+                    self.get_logger().info(f"valid measurement again at {ns * 1e-9:.6f} s: "
+                                           "observer re-initialised, control resumed")
+            self._bad_run = 0
+            self.safe_stop = False
+            out = controller.step(values[0], values[1], ref)
+        if out is None:
+            self.safe_stop_samples += 1
+            out = SAFE_OUTPUT
+            u = 0.0
+        else:
+            u = out.u_servo
         self.samples += 1
-        command = JointState(name=["motor"], effort=[out.u_servo])
+        command = JointState(name=["motor"], effort=[u])
         command.header.stamp = stamp
         self._pub_command.publish(command)
         self._last_command = command
         self._publish_state(stamp, out)
+
+    def _enter_safe_stop(self) -> None:
+        if not self.safe_stop:
+            self.safe_stop = True
+            self.get_logger().warning(
+                f"no valid measurement for {self._bad_run} samples (> "
+                f"{self._limits['limits.max_prediction_samples']}): commanding 0 V until a "
+                "valid measurement returns", throttle_duration_sec=1.0)
 
     def _publish_state(self, stamp, out) -> None:
         fm = self.friction_model
@@ -395,6 +623,16 @@ class ControllerNode(Node):
                     float(self._flat["disturbance_bandwidth_scale"])),
                 _kv("samples", self.samples),
                 _kv("dropped", self.dropped),
+                _kv("rejected_measurements", self.rejected["measurements"]),
+                _kv("rejected_references", self.rejected["references"]),
+                _kv("rejected_stamps", self.rejected["stamps"]),
+                _kv("last_rejection", self.last_rejection),
+                _kv("predicted_samples", self.predicted_samples),
+                _kv("missing_samples", self.missing_samples),
+                _kv("safe_stop", self.safe_stop),
+                _kv("safe_stop_samples", self.safe_stop_samples),
+                _kv("resyncs", self.resyncs),
+                _kv("resets", self.resets),
             ])
         msg = DiagnosticArray(status=[status])
         msg.header.stamp = stamp
@@ -405,6 +643,12 @@ class ControllerNode(Node):
     def _set_flag(self, name: str, value: bool, response):
         key = f"friction_model.{name}"
         before = bool(getattr(self.friction_model, name))
+        if name == "adapt" and value and not self.friction_model.enable:
+            response.success = False
+            response.message = ("adapt unchanged (false): the friction model is disabled "
+                                "(enable false), there is nothing to adapt; set_enable first")
+            self.get_logger().warning(response.message)
+            return response
         result = self.set_parameters([Parameter(key, Parameter.Type.BOOL, bool(value))])[0]
         after = bool(getattr(self.friction_model, name))
         response.success = result.successful

@@ -63,6 +63,9 @@ STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                        reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
 IDLE, RUNNING, DONE = "idle", "running", "done"
+STALE_WINDOW = 0.1   # s, the controller's rule: back by at most this (and not to 0) is stale
+FUTURE_WINDOW = 1.0  # s, further ahead is rejected ...
+FUTURE_CONFIRM = 3   # ... unless this many in a row go on from each other
 
 
 class ReferenceNodeError(RuntimeError):
@@ -147,6 +150,8 @@ class ReferenceNode(Node):
         self.hold = self.profile.start_position
         self._off_grid_warned = False
         self._last_msg: JointTrajectory | None = None
+        self.rejected_stamps = 0
+        self._future: list[int] = []
 
         self._pub_reference = self.create_publisher(JointTrajectory, "reference", LOOP_QOS)
         self._pub_state = self.create_publisher(DiagnosticArray, "profile_state", STATE_QOS)
@@ -212,8 +217,34 @@ class ReferenceNode(Node):
                                f"(duration {self.profile.duration:.6g} s)")
         self._publish_state(k)
 
+    def _stamp_problem(self, ns: int) -> str:
+        """Apply the controller's stamp rule: '' or why this stamp is not answered."""
+        if self._last_k is None:
+            return ""
+        last = self._last_k * self.period_ns
+        if ns < last and ns != 0 and last - ns <= STALE_WINDOW * 1e9:
+            return f"is from the past ({(last - ns) * 1e-9:.6f} s before the last one)"
+        if ns - last > FUTURE_WINDOW * 1e9:
+            run = self._future
+            if run and 0 < ns - run[-1] <= FUTURE_WINDOW * 1e9:
+                run.append(ns)
+            else:
+                run[:] = [ns]
+            if len(run) < FUTURE_CONFIRM:
+                return f"is far in the future ({(ns - last) * 1e-9:.6f} s after the last one)"
+        self._future = []
+        return ""
+
     def _on_measurement(self, msg: JointState) -> None:
         ns = ns_of(msg.header.stamp)
+        problem = self._stamp_problem(ns)
+        if problem:
+            self.rejected_stamps += 1
+            self.get_logger().warning(f"measurement stamp {ns * 1e-9:.9f} s {problem}: not "
+                                      f"answered ({self.rejected_stamps} so far)",
+                                      throttle_duration_sec=1.0)
+            self._publish_state(self._last_k)
+            return
         k, rest = divmod(ns + self.period_ns // 2, self.period_ns)
         if rest != self.period_ns // 2 and not self._off_grid_warned:
             self._off_grid_warned = True
@@ -284,6 +315,7 @@ class ReferenceNode(Node):
                 _kv("end_time", start + profile.duration),
                 _kv("hold_position", self.hold),
                 _kv("events", {name: float(t) for name, t in profile.events.items()}),
+                _kv("rejected_stamps", self.rejected_stamps),
             ])
         msg = DiagnosticArray(status=[status])
         if k is not None:

@@ -1,0 +1,538 @@
+"""Fault injection into real node processes and the offline loop (README, "Reliability").
+
+Bad inputs, bad parameters, lost messages, a vanished controller, resets, saturation.
+
+The controller tests put a test node in the plant's and the reference generator's place: it
+publishes the measurement and the reference of sample k, waits for the real controller's
+command, and injects bad messages in between, so each fault hits a known sample.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import pathlib
+import signal
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from emps_control import launching, scenario
+
+BIN = pathlib.Path(sys.executable).parent
+TS_NS = 1_000_000
+READY = 60.0
+NAN, INF = float("nan"), float("inf")
+
+
+def _values(msg) -> dict:
+    return {kv.key: kv.value for kv in msg.status[0].values}
+
+
+def _stamp(ns: int):
+    from builtin_interfaces.msg import Time
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def _ns(stamp) -> int:
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+# -- offline ---------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def setup():
+    """Return the default setup."""
+    return scenario.Setup.load()
+
+
+def test_lost_measurements_offline_stay_stable(setup):
+    """10 % of the measurements lost (seeded): prediction-only steps, stable, bounded error."""
+    profile = setup.profile("reversal")
+    res = setup.plant.encoder_resolution
+    for compensation in ("injected", "linear"):
+        base = scenario.run(setup.plant, setup.build_controller(compensation), profile)
+        lost = scenario.run(setup.plant, setup.build_controller(compensation), profile,
+                            lost=scenario.measurement_drops(0.1, 0))
+        m0 = scenario.metrics("reversal", profile, base, res)
+        m1 = scenario.metrics("reversal", profile, lost, res)
+        print(f"{compensation}: peak {m0['peak_error_um']:.2f} -> {m1['peak_error_um']:.2f} um, "
+              f"rms {m0['rms_error_um']:.2f} -> {m1['rms_error_um']:.2f} um with 10 % lost")
+        assert np.all(np.isfinite(lost["u_servo"])) and np.max(np.abs(lost["u_servo"])) <= 10.0
+        assert m1["peak_error_um"] < 2.0 * m0["peak_error_um"] + 5.0
+        assert abs(m1["final_error_um"]) <= 2 * res * 1e6
+
+
+def test_drop_pattern_is_seeded():
+    """The lost-sample pattern is reproducible and has the asked fraction."""
+    a, b = scenario.measurement_drops(0.1, 3), scenario.measurement_drops(0.1, 3)
+    pattern = [a(k) for k in range(2000)]
+    assert pattern == [b(k) for k in range(2000)] and not pattern[0]
+    assert 0.07 < np.mean(pattern) < 0.13
+
+
+def test_saturation_does_not_wind_up_the_disturbance_estimate(setup):
+    """A load force beyond the motor's torque saturates the amplifier for 0.1 s.
+
+    The observer is told the saturated signal, so x_ed stays at the true disturbance (it does
+    not integrate the unrealisable part of the command) and after the release the error
+    returns to the encoder resolution without a runaway.
+    """
+    profile = setup.profile("disturbance")
+    i = setup.plant.gear_ratio
+    force = 1.6 * setup.plant.amp_gain * setup.plant.saturation / i   # 1.6 x the motor torque
+
+    def load(t):
+        return force if 0.05 - 1e-12 <= t < 0.15 - 1e-12 else 0.0
+
+    data = scenario.run(setup.plant, setup.build_controller("linear"), profile, load)
+    t, u, x_ed = data["time"], data["u_servo"], data["x_ed"]
+    true = data["friction_torque"] + data["load_force"] * i
+    assert np.max(np.abs(u)) <= 10.0
+    block = (t >= 0.05) & (t < 0.15)
+    assert np.mean(np.abs(u[block]) >= 10.0 - 1e-9) > 0.8       # it really saturates
+    assert np.max(x_ed) <= 1.02 * np.max(true[block])            # no windup beyond the truth
+    assert abs(x_ed[block][-1] - true[block][-1]) < 0.05 * np.max(true[block])
+    after = t >= 0.15
+    excursion = np.max(np.abs(data["error"][block]))
+    overshoot = max(0.0, -np.min(data["error"][after]) * np.sign(data["error"][block][-1]))
+    print(f"saturated block: excursion {excursion * 1e3:.2f} mm, overshoot after release "
+          f"{overshoot * 1e3:.2f} mm, x_ed max {np.max(x_ed):.4f} vs true "
+          f"{np.max(true[block]):.4f} N m")
+    assert overshoot < 0.5 * excursion
+    assert abs(data["error"][-1]) <= 2 * setup.plant.encoder_resolution
+
+
+def test_controller_core_resync_and_hold(setup):
+    """Resync starts at the measurement; hold_step predicts with the held input."""
+    controller = setup.build_controller("injected")
+    controller.resync(1.5, 0.01)
+    assert controller.observer.x[3] == pytest.approx(0.01 / setup.model.gear_ratio)
+    assert controller.observer.x[2] == 1.5 and controller.observer.disturbance == 0.0
+    ref = setup.profile("reversal").sample(0.0)
+    first = controller.step(1.5, 0.01, ref)
+    held = controller.hold_step()
+    assert held.u_servo == first.u_servo and math.isfinite(held.x_ed)
+
+
+# -- ROS: helpers ----------------------------------------------------------------------------
+
+def _client(node, fqn):
+    from rclpy.parameter_client import AsyncParameterClient
+    client = AsyncParameterClient(node, fqn)
+    assert client.wait_for_services(20.0), f"no parameter services of {fqn}"
+    return client
+
+
+def _set(spin_until, node, client, name, value):
+    from rclpy.parameter import Parameter
+    future = client.set_parameters([Parameter(name, value=value)])
+    assert spin_until(node, future.done, 10.0)
+    return future.result().results[0]
+
+
+def _get(spin_until, node, client, name):
+    from rclpy.parameter import parameter_value_to_python
+    future = client.get_parameters([name])
+    assert spin_until(node, future.done, 10.0)
+    return parameter_value_to_python(future.result().values[0])
+
+
+def _call(spin_until, node, client, request):
+    assert client.wait_for_service(20.0), client.srv_name
+    future = client.call_async(request)
+    assert spin_until(node, future.done, 10.0)
+    return future.result()
+
+
+class FakeLoop:
+    """The test node as plant and reference generator of a real controller process."""
+
+    def __init__(self, node, spin_until):
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
+        from sensor_msgs.msg import JointState
+        from trajectory_msgs.msg import JointTrajectory
+
+        self.node, self.spin = node, spin_until
+        qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+        self.pub_meas = node.create_publisher(JointState, "measurement", qos)
+        self.pub_ref = node.create_publisher(JointTrajectory, "reference", qos)
+        self.commands: dict[int, float] = {}
+        self.state: dict = {}
+        node.create_subscription(JointState, "command", self._on_command, qos)
+        node.create_subscription(DiagnosticArray, "controller_state",
+                                 lambda m: self.state.update(_values(m)), qos)
+
+    def _on_command(self, msg):
+        self.commands[_ns(msg.header.stamp)] = msg.effort[0]
+
+    def wait_connected(self):
+        """Wait until the controller subscribes."""
+        ok = self.spin(self.node, lambda: self.pub_meas.get_subscription_count() >= 1
+                       and self.pub_ref.get_subscription_count() >= 1, 30.0)
+        assert ok, "controller not connected"
+        self.spin(self.node, lambda: False, 0.5)
+
+    def reference(self, k, position=0.0, velocity=0.0, acceleration=0.0, names=("carriage",)):
+        """Publish the reference of sample k."""
+        from builtin_interfaces.msg import Duration
+        from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+        points = [JointTrajectoryPoint(positions=[position], velocities=[velocity],
+                                       accelerations=[acceleration],
+                                       time_from_start=Duration(nanosec=n))
+                  for n in (0, TS_NS)]
+        msg = JointTrajectory(joint_names=list(names), points=points)
+        msg.header.stamp = _stamp(k * TS_NS)
+        self.pub_ref.publish(msg)
+
+    def measurement(self, ns, velocity=0.0, position=0.0, names=("motor", "carriage"),
+                    lengths=(2, 2)):
+        """Publish a measurement (lengths: of position, velocity)."""
+        from sensor_msgs.msg import JointState
+        pos = [NAN, position][:lengths[0]] + [0.0] * max(0, lengths[0] - 2)
+        vel = [velocity, NAN][:lengths[1]] + [0.0] * max(0, lengths[1] - 2)
+        msg = JointState(name=list(names), position=pos, velocity=vel)
+        msg.header.stamp = _stamp(ns)
+        self.pub_meas.publish(msg)
+
+    def sample(self, k, answered=True, measurement_first=False, **meas):
+        """Publish reference and measurement of sample k; return its command or None."""
+        ns = k * TS_NS
+        if measurement_first:       # as the real generator: its answer comes after
+            self.measurement(ns, **meas)
+            self.spin(self.node, lambda: False, 0.05)
+            self.reference(k)
+        else:
+            self.reference(k)
+            self.measurement(ns, **meas)
+        got = self.spin(self.node, lambda: ns in self.commands, 5.0 if answered else 0.5)
+        if answered:
+            assert got, f"no command for sample {k}; state {self.state}"
+        return self.commands.get(ns)
+
+    def wait_state(self, key, value, timeout=5.0):
+        """Wait until controller_state shows key == value."""
+        assert self.spin(self.node, lambda: self.state.get(key) == str(value), timeout), \
+            (key, value, self.state)
+
+
+# -- ROS: bad input to the controller ----------------------------------------------------------
+
+@pytest.mark.ros
+def test_controller_rejects_bad_inputs_and_holds_a_safe_output(nodes, ros_node, spin_until):
+    """Every kind of bad input is rejected and counted; the command stays finite and bounded."""
+    controller = nodes.start("controller", launching.ros_args(params={
+        "compensation": "injected", "limits.max_prediction_samples": 5}), name="controller")
+    assert controller.wait_for_log(r"\]: ready", READY), controller.log_text()
+    loop = FakeLoop(ros_node, spin_until)
+    loop.wait_connected()
+    k = 0
+    for k in range(5):
+        assert loop.sample(k) == 0.0        # at rest, exactly zero
+    bad = [dict(velocity=NAN), dict(position=INF), dict(names=("motor", "screw")),
+           dict(lengths=(1, 2)), dict(position=5.0), dict(velocity=1e7)]
+    for n, fault in enumerate(bad):
+        k += 1
+        u = loop.sample(k, **fault)
+        assert math.isfinite(u) and abs(u) <= 10.0, fault
+        loop.wait_state("rejected_measurements", n + 1)
+        k += 1
+        assert math.isfinite(loop.sample(k))   # a valid one in between: no safe stop
+    loop.wait_state("predicted_samples", len(bad))
+    assert loop.state["safe_stop"] == "false"
+    # Stamps from the past and the far future, off the grid: not answered, counted.
+    for ns in ((k - 5) * TS_NS, (k + 5000) * TS_NS, k * TS_NS + 1):
+        loop.commands.pop(ns, None)
+        loop.measurement(ns)
+        spin_until(ros_node, lambda: False, 0.2)
+        assert ns not in loop.commands
+    k += 1
+    loop.sample(k)
+    loop.wait_state("rejected_stamps", 3)
+    assert "grid" in loop.state["last_rejection"], loop.state
+    assert "rejected measurement" in controller.log_text()     # warned (throttled to 1/s)
+    # Bad references: rejected, the predicted / held reference is used instead.
+    for fault in (dict(position=0.9), dict(position=NAN), dict(names=("x",)),
+                  dict(velocity=50.0)):
+        k += 1
+        loop.reference(k, **fault)
+        spin_until(ros_node, lambda: False, 0.1)
+        loop.measurement(k * TS_NS)
+        assert spin_until(ros_node, lambda: k * TS_NS in loop.commands, 5.0)
+        assert math.isfinite(loop.commands[k * TS_NS])
+    loop.wait_state("rejected_references", 4)
+    assert "velocity 50.0 m/s beyond" in loop.state["last_rejection"], loop.state
+    # A lost sample: bridged by prediction.
+    k += 3
+    loop.sample(k)
+    loop.wait_state("missing_samples", 2)
+    # More bad measurements in a row than limits.max_prediction_samples: 0 V until valid.
+    commands = [loop.sample(k + j, velocity=NAN) for j in range(1, 9)]
+    k += 8
+    assert all(math.isfinite(u) for u in commands)
+    assert commands[-3:] == [0.0, 0.0, 0.0], commands
+    assert loop.state["safe_stop"] == "true"
+    k += 1
+    assert math.isfinite(loop.sample(k))
+    loop.wait_state("safe_stop", "false")
+    assert int(loop.state["resyncs"]) >= 1
+    # Plant reset (stamp 0) and a clock jump back by more than the stale window: new runs.
+    resets = int(loop.state["resets"])
+    assert math.isfinite(loop.sample(0, measurement_first=True))
+    loop.wait_state("resets", resets + 1)
+    for j in range(1, 400, 1):
+        loop.sample(j)
+    loop.sample(100, measurement_first=True)    # 0.3 s back, not 0: a clock jump
+    loop.wait_state("resets", resets + 2)
+    assert controller.running, controller.log_text()
+
+
+@pytest.mark.ros
+def test_reference_generator_ignores_bad_stamps(nodes, ros_node, spin_until):
+    """Stale and far-future stamps get no reference and do not restart the profile."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from trajectory_msgs.msg import JointTrajectory
+
+    generator = nodes.start("reference_generator", [], name="reference_generator")
+    assert generator.wait_for_log(r"\]: ready", READY), generator.log_text()
+    loop = FakeLoop(ros_node, spin_until)
+    got: dict[int, object] = {}
+    state: dict = {}
+    qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+    ros_node.create_subscription(JointTrajectory, "reference",
+                                 lambda m: got.setdefault(_ns(m.header.stamp), m), qos)
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    ros_node.create_subscription(DiagnosticArray, "profile_state",
+                                 lambda m: state.update(_values(m)), latched)
+    assert spin_until(ros_node, lambda: loop.pub_meas.get_subscription_count() >= 1, 30.0)
+    spin_until(ros_node, lambda: False, 0.5)
+    for k in range(200):
+        loop.measurement(k * TS_NS)
+    assert spin_until(ros_node, lambda: 199 * TS_NS in got, 10.0)
+    for ns in (150 * TS_NS, 9000 * TS_NS):
+        loop.measurement(ns)
+    assert spin_until(ros_node, lambda: state.get("rejected_stamps") == "2", 5.0), state
+    assert 9000 * TS_NS not in got and state["state"] == "running"
+    assert generator.running
+
+
+# -- ROS: the plant ---------------------------------------------------------------------------
+
+def _plant_state(ros_node):
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    state: dict = {}
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    ros_node.create_subscription(DiagnosticArray, "plant_state",
+                                 lambda m: state.update(_values(m)), latched)
+    return state
+
+
+@pytest.mark.ros
+def test_plant_rejects_bad_commands_and_watchdog_zeroes_the_torque(nodes, ros_node, spin_until):
+    """Realtime: invalid commands are counted; without commands the torque goes to zero."""
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import JointState
+
+    plant = nodes.start("plant_sim", launching.ros_args(params={
+        "timing_mode": "realtime", "command_timeout": 0.02}), name="plant_sim")
+    assert plant.wait_for_log(r"\]: ready", READY), plant.log_text()
+    state = _plant_state(ros_node)
+    qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+    pub = ros_node.create_publisher(JointState, "command", qos)
+    latest = {"ns": 0, "torque": None}
+
+    def on_meas(msg):
+        latest["ns"] = _ns(msg.header.stamp)
+        if answering[0]:
+            cmd = JointState(name=["motor"], effort=[2.0])
+            cmd.header.stamp = msg.header.stamp
+            pub.publish(cmd)
+
+    answering = [True]
+    ros_node.create_subscription(JointState, "measurement", on_meas, qos)
+    ros_node.create_subscription(JointState, "ground_truth",
+                                 lambda m: latest.update(torque=m.effort[0]), qos)
+    assert spin_until(ros_node, lambda: state.get("running") == "true"
+                      and float(state.get("u_held", 0)) == 2.0, 20.0), state
+    for bad in ([NAN], [INF], [50.0]):
+        cmd = JointState(name=["motor"], effort=bad)
+        cmd.header.stamp = _stamp(latest["ns"])
+        pub.publish(cmd)
+    for name, effort in ((["screw"], [1.0]), (["motor", "x"], [1.0])):
+        cmd = JointState(name=name, effort=effort)
+        pub.publish(cmd)
+    assert spin_until(ros_node, lambda: state.get("invalid_commands") == "5", 5.0), state
+    # (0 V if the test node itself was more than command_timeout late meanwhile)
+    assert float(state["u_held"]) in (2.0, 0.0) and plant.running
+    assert latest["torque"] > 0.0
+    answering[0] = False                      # the controller is gone
+    assert spin_until(ros_node, lambda: state.get("watchdog_tripped") == "true", 5.0), state
+    delay = float(state["watchdog_trip_delay"])
+    print(f"watchdog tripped {delay * 1e3:.1f} ms after the last valid command "
+          f"(command_timeout 20 ms, realtime 1 kHz)")
+    assert delay < 0.02 + 0.05 and float(state["u_held"]) == 0.0
+    assert spin_until(ros_node, lambda: abs(latest["torque"]) < 1e-6, 2.0), latest
+    # A stale command (an old stamp) does not resume control; one for the current sample does.
+    cmd = JointState(name=["motor"], effort=[3.0])
+    cmd.header.stamp = _stamp(max(0, latest["ns"] - 200 * TS_NS))
+    pub.publish(cmd)
+    spin_until(ros_node, lambda: False, 0.6)
+    assert state["watchdog_tripped"] == "true" and float(state["u_held"]) == 0.0, state
+    answering[0] = True
+    assert spin_until(ros_node, lambda: state.get("watchdog_tripped") == "false", 5.0), state
+    assert int(state["watchdog_trips"]) >= 1   # the test node itself may miss 5 ms now and then
+
+
+@pytest.mark.ros
+def test_lockstep_miss_holds_the_command_then_the_watchdog_zeroes_it(nodes, ros_node,
+                                                                     spin_until):
+    """Lockstep: a miss holds the last command; misses spanning command_timeout zero it.
+
+    command_timeout is 3 samples here; an answer to the current sample resumes control.
+    """
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import JointState
+
+    plant = nodes.start("plant_sim", launching.ros_args(params={
+        "timing_mode": "lockstep", "lockstep_timeout": 0.05, "command_timeout": 0.003}),
+        name="plant_sim")
+    assert plant.wait_for_log(r"\]: ready", READY), plant.log_text()
+    state = _plant_state(ros_node)
+    history = []
+    from diagnostic_msgs.msg import DiagnosticArray
+    ros_node.create_subscription(DiagnosticArray, "plant_state",
+                                 lambda m: history.append(_values(m)), 100)
+    qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+    pub = ros_node.create_publisher(JointState, "command", qos)
+    held = []            # samples offered while the test node does not answer
+    answering = [10]     # answer this many samples with 2 V, then go quiet
+
+    def on_meas(msg):
+        if answering[0] > 0:
+            answering[0] -= 1
+            cmd = JointState(name=["motor"], effort=[2.0])
+            cmd.header.stamp = msg.header.stamp
+            pub.publish(cmd)
+        else:
+            held.append(_ns(msg.header.stamp) // TS_NS)
+
+    ros_node.create_subscription(JointState, "measurement", on_meas, qos)
+    assert spin_until(ros_node, lambda: len(held) >= 6, 30.0), (held, state)
+    assert spin_until(ros_node, lambda: state.get("watchdog_tripped") == "true", 5.0), state
+    misses = int(state["lockstep_misses"])
+    assert misses >= 3 and float(state["u_held"]) == 0.0, state
+    first = [h for h in history if h.get("lockstep_misses") == "1"]
+    assert first and float(first[0]["u_held"]) == 2.0, history      # held, not zeroed
+    assert first[0]["watchdog_tripped"] == "false", first[0]
+    assert plant.running
+    answering[0] = 10**9                      # the controller is back
+    assert spin_until(ros_node, lambda: state.get("watchdog_tripped") == "false"
+                      and float(state.get("u_held", 0.0)) == 2.0, 10.0), state
+    assert int(state["watchdog_trips"]) == 1
+
+
+@pytest.mark.ros
+def test_lost_measurements_through_ros_equal_the_offline_run(nodes, ros_node, spin_until):
+    """fault.drop_measurement_fraction 0.1 in lockstep: the loop goes on, equal to offline."""
+    from test_ros_graph import Drive
+
+    setup = scenario.Setup.load()
+    profile = setup.profile("reversal")
+    off = scenario.run(setup.plant, setup.build_controller("injected"), profile,
+                       lost=scenario.measurement_drops(0.1, 7))
+    n = len(off["time"])
+    drive = Drive(nodes, ros_node, compensation="injected",
+                  plant={"fault.drop_measurement_fraction": 0.1, "fault.seed": 7})
+    drive.wait_ready(spin_until)
+    drive.start(spin_until)
+    lost = scenario.measurement_drops(0.1, 7)
+    answered = sum(1 for k in range(n) if not lost(k))
+    drive.wait_samples(spin_until, answered)
+    spin_until(ros_node, lambda: len(drive.raw["ground_truth"]) >= n, 30.0)
+    truths = drive.messages("ground_truth")[:n]
+    position = np.array([m.position[2] for m in truths])
+    assert np.array_equal(position, off["position"][:len(position)])
+    states = drive.states()
+    last = states[-1]
+    k_last = round(last["stamp"] / TS_NS)
+    assert int(last["missing_samples"]) == sum(1 for k in range(k_last + 1) if lost(k)), last
+    assert spin_until(ros_node, lambda: drive.plant_state is not None
+                      and int(drive.plant_state["dropped_measurements"]) >= n - answered, 5.0)
+    assert drive.plant_state["lockstep_misses"] == "0", drive.plant_state
+    err = np.array([float(s["position_error"]) for s in states])
+    assert np.all(np.isfinite(err)) and np.max(np.abs(err)) < 1e-4
+
+
+# -- ROS: parameters, services, shutdown -------------------------------------------------------
+
+@pytest.mark.ros
+def test_bad_parameters_and_senseless_service_calls_are_refused(nodes, ros_node, spin_until):
+    """Out-of-range and wrong-type values are refused with a reason, the old value stays."""
+    from std_srvs.srv import SetBool, Trigger
+
+    procs = {name: nodes.start(name, launching.ros_args(params=params), name=name)
+             for name, params in (("controller", {}), ("reference_generator", {}),
+                                  ("plant_sim", {"autostart": False}))}
+    for name, proc in procs.items():
+        assert proc.wait_for_log(r"\]: ready", READY), proc.log_text()
+    cases = {
+        "controller": [("limits.travel", -1.0), ("limits.travel", "far"),
+                       ("limits.max_prediction_samples", 2.5),
+                       ("disturbance_bandwidth_scale", math.inf),
+                       ("compensation", 3), ("friction_model.enable", "yes")],
+        "reference_generator": [("distance", -0.1), ("peak_velocity", "fast"),
+                                ("autostart", 1)],
+        "plant_sim": [("lockstep_timeout", 0.0), ("command_timeout", -1.0),
+                      ("fault.drop_measurement_fraction", 1.5),
+                      ("disturbance.step_force", "big"), ("lockstep_timeout", math.nan)],
+    }
+    for name, changes in cases.items():
+        client = _client(ros_node, f"/{name}")
+        for parameter, value in changes:
+            before = _get(spin_until, ros_node, client, parameter)
+            result = _set(spin_until, ros_node, client, parameter, value)
+            assert not result.successful and result.reason, (name, parameter, value)
+            after = _get(spin_until, ros_node, client, parameter)
+            assert after == before or (isinstance(before, float) and math.isnan(before)), \
+                (name, parameter, value, before, after)
+        assert procs[name].running, procs[name].log_text()
+    controller = _client(ros_node, "/controller")
+    assert _set(spin_until, ros_node, controller, "limits.travel", 0.4).successful
+    # Service calls in a state where they make no sense: success false with a message.
+    enable = ros_node.create_client(SetBool, "/controller/set_enable")
+    adapt = ros_node.create_client(SetBool, "/controller/set_adapt")
+    assert _call(spin_until, ros_node, enable, SetBool.Request(data=False)).success
+    response = _call(spin_until, ros_node, adapt, SetBool.Request(data=True))
+    assert not response.success and "disabled" in response.message, response.message
+    assert _get(spin_until, ros_node, controller, "friction_model.adapt") is False
+    start = ros_node.create_client(Trigger, "/plant_sim/start")
+    assert _call(spin_until, ros_node, start, Trigger.Request()).success
+    response = _call(spin_until, ros_node, start, Trigger.Request())
+    assert not response.success and "already running" in response.message
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_every_executable_exits_cleanly_within_a_second(nodes, tmp_path, sig):
+    """Each executable, idle, exits with code 0 within 1 s of the signal, leaving nothing."""
+    for name in ("plant_sim", "reference_generator", "controller", "recorder"):
+        params = {"output_dir": str(tmp_path / f"bag_{name}")} if name == "recorder" else {}
+        proc = nodes.start(name, launching.ros_args(params=params), name=name)
+        assert proc.wait_for_log(r"\]: ready|recording to", READY), proc.log_text()
+        threads = len(os.listdir(f"/proc/{proc.pid}/task"))
+        sent = time.monotonic()
+        proc.send_signal(sig)
+        code = proc.wait(timeout=5.0)
+        elapsed = time.monotonic() - sent
+        assert code == 0, f"{name}: exit code {code}\n{proc.log_text()}"
+        assert elapsed < 1.0, f"{name} took {elapsed:.2f} s"
+        with pytest.raises(ProcessLookupError):
+            os.killpg(proc.pid, 0)              # nothing left in its process group
+        print(f"{name}: {threads} threads, exited {elapsed * 1e3:.0f} ms after {sig.name}")
