@@ -77,26 +77,13 @@ answers.
 
 from __future__ import annotations
 
-import atexit
-import dataclasses
 import math
-import os
-import sys
 import time
 
 import numpy as np
-import rclpy
-from builtin_interfaces.msg import Time
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import (
-    FloatingPointRange,
-    IntegerRange,
-    ParameterDescriptor,
-    SetParametersResult,
-)
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
-from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock as ClockMsg
@@ -104,6 +91,18 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
 from emps_control.config import load_config
+from emps_control.nodes.common import (
+    LOOP_QOS,
+    PARAMETER_ERRORS,
+    STATE_QOS,
+    Spec,
+    declare_parameters,
+    ns_of,
+    reliable_qos,
+    run_node,
+    stamp_of,
+)
+from emps_control.nodes.common import kv as _kv
 
 from .params import PARAMETER_NAMES, PlantParamError, PlantParams
 from .simulator import PlantSimulator
@@ -111,14 +110,7 @@ from .simulator import PlantSimulator
 NODE_NAME = "plant_sim"
 CONFIG = "plant"
 TIMING_MODES = ("lockstep", "realtime")
-LOOP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
-                      reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
-TRACE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
-                       reliability=ReliabilityPolicy.RELIABLE,
-                       durability=DurabilityPolicy.VOLATILE)
-STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                       reliability=ReliabilityPolicy.RELIABLE,
-                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
+TRACE_QOS = reliable_qos(1000)   # ground_truth
 CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                        reliability=ReliabilityPolicy.BEST_EFFORT,
                        durability=DurabilityPolicy.VOLATILE)
@@ -131,17 +123,6 @@ NAN = float("nan")
 
 class PlantNodeError(RuntimeError):
     """The node cannot start with these parameters; the message is meant for the user."""
-
-
-@dataclasses.dataclass(frozen=True)
-class Spec:
-    """How one parameter is declared: meaning with unit, range, whether it needs a restart."""
-
-    description: str
-    low: float | None = None
-    high: float | None = None
-    read_only: bool = True
-    constraints: str = ""
 
 
 _BIG = 1.0e6
@@ -221,39 +202,6 @@ PARAMETERS.update({
 })
 
 
-def stamp_of(ns: int) -> Time:
-    """Return a ``builtin_interfaces/Time`` for ``ns`` nanoseconds."""
-    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
-
-
-def ns_of(stamp: Time) -> int:
-    """Return the nanoseconds of a ``builtin_interfaces/Time``."""
-    return stamp.sec * 1_000_000_000 + stamp.nanosec
-
-
-def _descriptor(spec: Spec, default) -> ParameterDescriptor:
-    descriptor = ParameterDescriptor(description=spec.description, read_only=spec.read_only,
-                                     additional_constraints=spec.constraints)
-    if spec.low is not None and not isinstance(default, bool):
-        if isinstance(default, int):
-            descriptor.integer_range = [IntegerRange(from_value=int(spec.low),
-                                                     to_value=int(spec.high), step=0)]
-        elif isinstance(default, float):
-            descriptor.floating_point_range = [FloatingPointRange(
-                from_value=float(spec.low), to_value=float(spec.high), step=0.0)]
-    return descriptor
-
-
-def _kv(key: str, value) -> KeyValue:
-    if isinstance(value, bool):
-        text = "true" if value else "false"
-    elif isinstance(value, float):
-        text = repr(value)
-    else:
-        text = str(value)
-    return KeyValue(key=key, value=text)
-
-
 class PlantSimNode(Node):
     """Publish the plant's samples and step it with the commands that answer them."""
 
@@ -321,12 +269,7 @@ class PlantSimNode(Node):
     def _declare_parameters(self) -> None:
         defaults = dict(NODE_DEFAULTS)
         defaults.update(load_config(CONFIG, NODE_NAME))
-        for name, default in defaults.items():
-            spec = PARAMETERS.get(name, Spec(f"see config/{CONFIG}.yaml"))
-            if spec.low is not None and isinstance(spec.low, float) \
-                    and isinstance(default, int) and not isinstance(default, bool):
-                default = float(default)
-            self.declare_parameter(name, default, _descriptor(spec, default))
+        declare_parameters(self, defaults, PARAMETERS, Spec(f"see config/{CONFIG}.yaml"))
 
     @staticmethod
     def _check(name: str, value) -> str:
@@ -692,40 +635,7 @@ class PlantSimNode(Node):
 
 def main(args=None) -> int:
     """Run the plant until Ctrl-C, SIGTERM or shutdown; return the exit code."""
-    rclpy.init(args=args)
-    node = None
-    code = 0
-    try:
-        node = PlantSimNode()
-        rclpy.spin(node)
-    except (PlantNodeError, InvalidParameterTypeException, InvalidParameterValueException) as exc:
-        rclpy.logging.get_logger(NODE_NAME).error(f"cannot start: {exc}")
-        code = 1
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except Exception:
-        if rclpy.ok():
-            raise
-        # A signal shut the context down inside a callback (e.g. "publisher's context is
-        # invalid"): that is the requested shutdown, not an error.
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code if args is not None else _exit_now(code)
-
-
-def _exit_now(code: int) -> int:
-    """End the process now that rclpy is shut down: run the atexit handlers, skip teardown.
-
-    Tearing down numpy, scipy and python-control module by module takes 0.5-1 s, too long for
-    "exit within a second of SIGINT/SIGTERM"; nothing in them needs finalising. Only for the
-    command line (``args`` None): an in-process caller of ``main(args)`` gets the code back.
-    """
-    atexit._run_exitfuncs()
-    sys.stdout.flush()
-    sys.stderr.flush()
-    os._exit(code)
+    return run_node(PlantSimNode, NODE_NAME, (PlantNodeError, *PARAMETER_ERRORS), args)
 
 
 if __name__ == "__main__":

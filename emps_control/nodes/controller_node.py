@@ -46,25 +46,12 @@ their initial values, adaptation filter cleared).
 
 from __future__ import annotations
 
-import atexit
-import dataclasses
 import math
-import os
-import sys
 
-import rclpy
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import (
-    FloatingPointRange,
-    IntegerRange,
-    ParameterDescriptor,
-    SetParametersResult,
-)
-from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
-from rclpy.executors import ExternalShutdownException
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool, Trigger
 from trajectory_msgs.msg import JointTrajectory
@@ -74,22 +61,26 @@ from emps_control.config import load_config
 from emps_control.controller import ControllerOutput
 from emps_control.design import DesignError, DesignSettings, design
 from emps_control.friction_model import FrictionModelError, FrictionModelParams
+from emps_control.nodes.common import (
+    LOOP_QOS,
+    PARAMETER_ERRORS,
+    Spec,
+    StampGuard,
+    declare_parameters,
+    ns_of,
+    reliable_qos,
+    run_node,
+)
+from emps_control.nodes.common import kv as _kv
 from emps_control.reference import ReferenceSample
 from emps_control.scenario import Setup
 from emps_plant_sim.params import PlantParamError, load_plant_params
 
 NODE_NAME = "controller"
 CONFIG = "controller"
-LOOP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
-                      reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
-TRACE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
-                       reliability=ReliabilityPolicy.RELIABLE,
-                       durability=DurabilityPolicy.VOLATILE)
+TRACE_QOS = reliable_qos(100)    # controller_state: one status per sample
 SAFE_OUTPUT = ControllerOutput(0.0, 0.0, 0.0, 0.0, 0.0, "safe_stop")
 MAX_PENDING = 100   # unpaired measurements / references kept (older ones are dropped)
-STALE_WINDOW = 0.1  # s: a stamp at most this far back (and not 0) is a stale message, not a reset
-FUTURE_WINDOW = 1.0  # s: a stamp further ahead than this is rejected ...
-FUTURE_CONFIRM = 3   # ... unless this many in a row go on from each other (a clock jump)
 NODE_DEFAULTS = {
     "limits.travel": 0.5,
     "limits.measured_position": 1.0,
@@ -103,17 +94,6 @@ NODE_DEFAULTS = {
 
 class ControllerNodeError(RuntimeError):
     """The node cannot start with these parameters; the message is meant for the user."""
-
-
-@dataclasses.dataclass(frozen=True)
-class Spec:
-    """How one parameter is declared: meaning with unit, range, whether it needs a restart."""
-
-    description: str
-    low: float | None = None
-    high: float | None = None
-    read_only: bool = True
-    constraints: str = ""
 
 
 def _lqr(what: str) -> Spec:
@@ -181,25 +161,6 @@ PARAMETERS = {
 }
 
 
-def ns_of(stamp) -> int:
-    """Return the nanoseconds of a ``builtin_interfaces/Time``."""
-    return stamp.sec * 1_000_000_000 + stamp.nanosec
-
-
-def _kv(key: str, value) -> KeyValue:
-    if isinstance(value, bool):
-        text = "true" if value else "false"
-    elif isinstance(value, float):
-        text = repr(value)
-    else:
-        text = str(value)
-    return KeyValue(key=key, value=text)
-
-
-def _duration_ns(duration) -> int:
-    return duration.sec * 1_000_000_000 + duration.nanosec
-
-
 def _bool(value: bool) -> str:
     return "true" if value else "false"
 
@@ -249,7 +210,7 @@ class ControllerNode(Node):
         self.safe_stop_samples = 0     # answered with the safe output 0 V
         self.safe_stop = False
         self._bad_run = 0              # consecutive samples without a valid measurement
-        self._future: list[int] = []
+        self._stamp_guard = StampGuard()
         self._last_ref = None          # (stamp ns, ReferenceSample, next point or None)
         self._next_ref = None
         self.period_ns = round(self.controller.design.sample_period * 1e9)
@@ -273,32 +234,9 @@ class ControllerNode(Node):
     def _declare_parameters(self) -> None:
         defaults = load_config(CONFIG, NODE_NAME)
         self._names = list(defaults)
-        for name, default in defaults.items():
-            spec = PARAMETERS.get(name, Spec(f"see config/{CONFIG}.yaml"))
-            descriptor = ParameterDescriptor(description=spec.description,
-                                             read_only=spec.read_only,
-                                             additional_constraints=spec.constraints)
-            if spec.low is not None and not isinstance(default, bool):
-                if isinstance(spec.low, int):
-                    descriptor.integer_range = [IntegerRange(
-                        from_value=spec.low, to_value=int(spec.high), step=0)]
-                else:
-                    if isinstance(default, int):
-                        default = float(default)
-                    descriptor.floating_point_range = [FloatingPointRange(
-                        from_value=spec.low, to_value=spec.high, step=0.0)]
-            self.declare_parameter(name, default, descriptor)
-        for name, default in NODE_DEFAULTS.items():
-            spec = PARAMETERS[name]
-            descriptor = ParameterDescriptor(description=spec.description,
-                                             read_only=spec.read_only)
-            if isinstance(default, float):
-                descriptor.floating_point_range = [FloatingPointRange(
-                    from_value=spec.low, to_value=spec.high, step=0.0)]
-            elif isinstance(default, int) and not isinstance(default, bool):
-                descriptor.integer_range = [IntegerRange(
-                    from_value=int(spec.low), to_value=int(spec.high), step=0)]
-            self.declare_parameter(name, default, descriptor)
+        fallback = Spec(f"see config/{CONFIG}.yaml")
+        declare_parameters(self, defaults, PARAMETERS, fallback)
+        declare_parameters(self, NODE_DEFAULTS, PARAMETERS, fallback)
         self._limits = {name: self.get_parameter(name).value for name in NODE_DEFAULTS}
 
     @staticmethod
@@ -385,28 +323,13 @@ class ControllerNode(Node):
     def _check_stamp(self, ns: int) -> str:
         """'' if the stamp may be processed, else why not (from the past, far future, off grid).
 
-        Going back to 0 (a plant reset or restart) or by more than ``STALE_WINDOW`` (a clock
-        jump back) is a new run; going back less is a stale message. More than
-        ``FUTURE_WINDOW`` ahead is rejected unless ``FUTURE_CONFIRM`` such stamps in a row go
-        on from each other (the clock really jumped).
+        Off the grid is checked here (the reference generator rounds to the sample instead);
+        past and future follow :class:`~emps_control.nodes.common.StampGuard` against the last
+        accepted measurement stamp.
         """
         if ns % self.period_ns:
             return f"is not on the sample grid ({self.period_ns} ns)"
-        last = self._last_meas_ns
-        if last is None:
-            return ""
-        if ns < last and ns != 0 and last - ns <= STALE_WINDOW * 1e9:
-            return f"is from the past ({(last - ns) * 1e-9:.6f} s before the last one)"
-        if ns - last > FUTURE_WINDOW * 1e9:
-            run = self._future
-            if run and 0 < ns - run[-1] <= FUTURE_WINDOW * 1e9:
-                run.append(ns)
-            else:
-                run[:] = [ns]
-            if len(run) < FUTURE_CONFIRM:
-                return f"is far in the future ({(ns - last) * 1e-9:.6f} s after the last one)"
-        self._future = []
-        return ""
+        return self._stamp_guard.problem(ns, self._last_meas_ns)
 
     def _measurement_values(self, msg: JointState) -> tuple[tuple | None, str]:
         """((motor velocity, carriage position), '') or (None, what is wrong)."""
@@ -482,7 +405,7 @@ class ControllerNode(Node):
                 jerk = 0.0
                 if len(msg.points) > 1:
                     p1 = msg.points[1]
-                    dt_ns = _duration_ns(p1.time_from_start) - _duration_ns(p0.time_from_start)
+                    dt_ns = ns_of(p1.time_from_start) - ns_of(p0.time_from_start)
                     jerk = (p1.accelerations[index] - a0) / (dt_ns / 1e9)
                     self._next_ref = (float(p1.positions[index]), float(p1.velocities[index]),
                                       float(p1.accelerations[index]))
@@ -676,41 +599,7 @@ class ControllerNode(Node):
 
 def main(args=None) -> int:
     """Run the controller until Ctrl-C, SIGTERM or shutdown; return the exit code."""
-    rclpy.init(args=args)
-    node = None
-    code = 0
-    try:
-        node = ControllerNode()
-        rclpy.spin(node)
-    except (ControllerNodeError, InvalidParameterTypeException,
-            InvalidParameterValueException) as exc:
-        rclpy.logging.get_logger(NODE_NAME).error(f"cannot start: {exc}")
-        code = 1
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except Exception:
-        if rclpy.ok():
-            raise
-        # A signal shut the context down inside a callback (e.g. "publisher's context is
-        # invalid"): that is the requested shutdown, not an error.
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code if args is not None else _exit_now(code)
-
-
-def _exit_now(code: int) -> int:
-    """End the process now that rclpy is shut down: run the atexit handlers, skip teardown.
-
-    Tearing down numpy, scipy and python-control module by module takes 0.5-1 s, too long for
-    "exit within a second of SIGINT/SIGTERM"; nothing in them needs finalising. Only for the
-    command line (``args`` None): an in-process caller of ``main(args)`` gets the code back.
-    """
-    atexit._run_exitfuncs()
-    sys.stdout.flush()
-    sys.stderr.flush()
-    os._exit(code)
+    return run_node(ControllerNode, NODE_NAME, (ControllerNodeError, *PARAMETER_ERRORS), args)
 
 
 if __name__ == "__main__":

@@ -19,7 +19,6 @@ import time
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import (
     DurabilityPolicy,
@@ -37,6 +36,7 @@ from emps_control.bag import (
     default_bag_path,
     message_definition,
 )
+from emps_control.nodes.common import run_node
 
 NODE_NAME = "recorder"
 DEFAULT_TOPICS = [
@@ -289,36 +289,35 @@ class RecorderNode(Node):
         return response
 
 
-def main(args=None) -> int:
-    """Run the recorder until Ctrl-C, SIGTERM, ``~/stop`` or shutdown; return the exit code."""
-    rclpy.init(args=args)
-    node = None
-    code = 0
+def _spin(node: RecorderNode) -> int:
+    rclpy.spin_until_future_complete(node, node.done)
+    return node.exit_code
+
+
+def _teardown(node: RecorderNode, code: int) -> int:
+    """Destroy the node, then finalise the bag (also after a signal) and log it."""
+    # Destroy first: after a signal the context is shut down, and the node's logger would try
+    # to publish to /rosout.
+    logger_name = node.get_logger().name
+    node.destroy_node()
+    logger = rclpy.logging.get_logger(logger_name)
     try:
-        node = RecorderNode()
-        rclpy.spin_until_future_complete(node, node.done)
-        code = node.exit_code
-    except RecorderError as exc:
-        rclpy.logging.get_logger(NODE_NAME).error(f"cannot start: {exc}")
+        if node.finalise(log=False):
+            logger.info(f"bag {node.writer.path} finalised: {node.summary()}")
+    except BagError as exc:
+        logger.error(str(exc))
         code = 1
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            # Destroy first: after a signal the context is shut down, and the node's logger
-            # would try to publish to /rosout.
-            logger_name = node.get_logger().name
-            node.destroy_node()
-            logger = rclpy.logging.get_logger(logger_name)
-            try:
-                if node.finalise(log=False):
-                    logger.info(f"bag {node.writer.path} finalised: {node.summary()}")
-            except BagError as exc:
-                logger.error(str(exc))
-                code = 1
-            code = code or node.exit_code
-        rclpy.try_shutdown()
-    return code
+    return code or node.exit_code
+
+
+def main(args=None) -> int:
+    """Run the recorder until Ctrl-C, SIGTERM, ``~/stop`` or shutdown; return the exit code.
+
+    Unlike the loop nodes it returns normally (no fast exit) and lets errors after a shutdown
+    propagate: the bag is finalised in the teardown.
+    """
+    return run_node(RecorderNode, NODE_NAME, (RecorderError,), args, spin=_spin,
+                    teardown=_teardown, fast_exit=False, quiet_after_shutdown=False)
 
 
 if __name__ == "__main__":

@@ -28,25 +28,30 @@ next start. ``sample_period`` is read-only.
 
 from __future__ import annotations
 
-import atexit
-import dataclasses
+import functools
 import math
-import os
-import sys
 
-import rclpy
 from builtin_interfaces.msg import Duration
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
-from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
-from rclpy.executors import ExternalShutdownException
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from emps_control.config import load_config
+from emps_control.nodes.common import (
+    LOOP_QOS,
+    PARAMETER_ERRORS,
+    STATE_QOS,
+    Spec,
+    StampGuard,
+    declare_parameters,
+    ns_of,
+    run_node,
+    stamp_of,
+)
+from emps_control.nodes.common import kv as _kv
 from emps_control.reference import (
     PROFILE_NAMES,
     Profile,
@@ -57,64 +62,32 @@ from emps_control.reference import (
 
 NODE_NAME = "reference_generator"
 CONFIG = "reference"
-LOOP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
-                      reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
-STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                       reliability=ReliabilityPolicy.RELIABLE,
-                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
 IDLE, RUNNING, DONE = "idle", "running", "done"
-STALE_WINDOW = 0.1   # s, the controller's rule: back by at most this (and not to 0) is stale
-FUTURE_WINDOW = 1.0  # s, further ahead is rejected ...
-FUTURE_CONFIRM = 3   # ... unless this many in a row go on from each other
 
 
 class ReferenceNodeError(RuntimeError):
     """The node cannot start with these parameters; the message is meant for the user."""
 
 
-@dataclasses.dataclass(frozen=True)
-class Spec:
-    """How one parameter is declared: meaning with unit, range, whether it needs a restart."""
-
-    description: str
-    low: float | None = None
-    high: float | None = None
-    read_only: bool = False
-    constraints: str = ""
-
-
+# Unlike the other nodes' parameters, the profile's may change at run time by default.
+_spec = functools.partial(Spec, read_only=False)
 PARAMETERS = {
-    "profile": Spec("Reference profile (-)", constraints="one of: " + ", ".join(PROFILE_NAMES)),
-    "distance": Spec("Travel; for reversal the forward travel up to the velocity sign change "
-                     "(m)", 0.0, 10.0),
-    "peak_velocity": Spec("Cruise speed of the carriage (m/s)", 0.0, 10.0),
-    "peak_acceleration": Spec("Acceleration plateau (m/s^2)", 0.0, 1000.0),
-    "jerk": Spec("Jerk bound (m/s^3)", 0.0, 1.0e6),
-    "dwell_before": Spec("Rest before the motion (s)", 0.0, 3600.0),
-    "dwell_after": Spec("Rest after the motion (s)", 0.0, 3600.0),
-    "sample_period": Spec("Control period: the reference's second point is this much later, "
-                          "and the sample index is stamp / sample_period (s)", 1e-6, 1.0,
-                          read_only=True),
-    "standstill_duration": Spec("Length of the standstill profile (s)", 0.0, 3600.0),
-    "autostart": Spec("Start the profile at the first measurement (and again after a plant "
-                      "reset) (bool)"),
+    "profile": _spec("Reference profile (-)", constraints="one of: " + ", ".join(PROFILE_NAMES)),
+    "distance": _spec("Travel; for reversal the forward travel up to the velocity sign change "
+                      "(m)", 0.0, 10.0),
+    "peak_velocity": _spec("Cruise speed of the carriage (m/s)", 0.0, 10.0),
+    "peak_acceleration": _spec("Acceleration plateau (m/s^2)", 0.0, 1000.0),
+    "jerk": _spec("Jerk bound (m/s^3)", 0.0, 1.0e6),
+    "dwell_before": _spec("Rest before the motion (s)", 0.0, 3600.0),
+    "dwell_after": _spec("Rest after the motion (s)", 0.0, 3600.0),
+    "sample_period": _spec("Control period: the reference's second point is this much later, "
+                           "and the sample index is stamp / sample_period (s)", 1e-6, 1.0,
+                           read_only=True),
+    "standstill_duration": _spec("Length of the standstill profile (s)", 0.0, 3600.0),
+    "autostart": _spec("Start the profile at the first measurement (and again after a plant "
+                       "reset) (bool)"),
 }
 NODE_DEFAULTS = {"autostart": True}
-
-
-def ns_of(stamp) -> int:
-    """Return the nanoseconds of a ``builtin_interfaces/Time``."""
-    return stamp.sec * 1_000_000_000 + stamp.nanosec
-
-
-def _kv(key: str, value) -> KeyValue:
-    if isinstance(value, bool):
-        text = "true" if value else "false"
-    elif isinstance(value, float):
-        text = repr(value)
-    else:
-        text = str(value)
-    return KeyValue(key=key, value=text)
 
 
 def _point(sample: ReferenceSample, offset: float, after_ns: int) -> JointTrajectoryPoint:
@@ -151,7 +124,7 @@ class ReferenceNode(Node):
         self._off_grid_warned = False
         self._last_msg: JointTrajectory | None = None
         self.rejected_stamps = 0
-        self._future: list[int] = []
+        self._stamp_guard = StampGuard()
 
         self._pub_reference = self.create_publisher(JointTrajectory, "reference", LOOP_QOS)
         self._pub_state = self.create_publisher(DiagnosticArray, "profile_state", STATE_QOS)
@@ -168,17 +141,7 @@ class ReferenceNode(Node):
         defaults = dict(NODE_DEFAULTS)
         defaults.update(load_config(CONFIG, NODE_NAME))
         self._names = [name for name in defaults if name != "autostart"]
-        for name, default in defaults.items():
-            spec = PARAMETERS.get(name, Spec(f"see config/{CONFIG}.yaml"))
-            descriptor = ParameterDescriptor(description=spec.description,
-                                             read_only=spec.read_only,
-                                             additional_constraints=spec.constraints)
-            if spec.low is not None:
-                if isinstance(default, int) and not isinstance(default, bool):
-                    default = float(default)
-                descriptor.floating_point_range = [FloatingPointRange(
-                    from_value=spec.low, to_value=spec.high, step=0.0)]
-            self.declare_parameter(name, default, descriptor)
+        declare_parameters(self, defaults, PARAMETERS, _spec(f"see config/{CONFIG}.yaml"))
 
     def _on_set_parameters(self, parameters) -> SetParametersResult:
         flat = dict(self._flat)
@@ -218,22 +181,12 @@ class ReferenceNode(Node):
         self._publish_state(k)
 
     def _stamp_problem(self, ns: int) -> str:
-        """Apply the controller's stamp rule: '' or why this stamp is not answered."""
-        if self._last_k is None:
-            return ""
-        last = self._last_k * self.period_ns
-        if ns < last and ns != 0 and last - ns <= STALE_WINDOW * 1e9:
-            return f"is from the past ({(last - ns) * 1e-9:.6f} s before the last one)"
-        if ns - last > FUTURE_WINDOW * 1e9:
-            run = self._future
-            if run and 0 < ns - run[-1] <= FUTURE_WINDOW * 1e9:
-                run.append(ns)
-            else:
-                run[:] = [ns]
-            if len(run) < FUTURE_CONFIRM:
-                return f"is far in the future ({(ns - last) * 1e-9:.6f} s after the last one)"
-        self._future = []
-        return ""
+        """Apply the controller's stamp rule: '' or why this stamp is not answered.
+
+        The last accepted stamp is that of the last sample (``_last_k``), on the grid.
+        """
+        last = None if self._last_k is None else self._last_k * self.period_ns
+        return self._stamp_guard.problem(ns, last)
 
     def _on_measurement(self, msg: JointState) -> None:
         ns = ns_of(msg.header.stamp)
@@ -319,48 +272,13 @@ class ReferenceNode(Node):
             ])
         msg = DiagnosticArray(status=[status])
         if k is not None:
-            ns = k * self.period_ns
-            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(ns, 1_000_000_000)
+            msg.header.stamp = stamp_of(k * self.period_ns)
         self._pub_state.publish(msg)
 
 
 def main(args=None) -> int:
     """Run the reference generator until Ctrl-C, SIGTERM or shutdown; return the exit code."""
-    rclpy.init(args=args)
-    node = None
-    code = 0
-    try:
-        node = ReferenceNode()
-        rclpy.spin(node)
-    except (ReferenceNodeError, InvalidParameterTypeException,
-            InvalidParameterValueException) as exc:
-        rclpy.logging.get_logger(NODE_NAME).error(f"cannot start: {exc}")
-        code = 1
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except Exception:
-        if rclpy.ok():
-            raise
-        # A signal shut the context down inside a callback (e.g. "publisher's context is
-        # invalid"): that is the requested shutdown, not an error.
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code if args is not None else _exit_now(code)
-
-
-def _exit_now(code: int) -> int:
-    """End the process now that rclpy is shut down: run the atexit handlers, skip teardown.
-
-    Tearing down numpy, scipy and python-control module by module takes 0.5-1 s, too long for
-    "exit within a second of SIGINT/SIGTERM"; nothing in them needs finalising. Only for the
-    command line (``args`` None): an in-process caller of ``main(args)`` gets the code back.
-    """
-    atexit._run_exitfuncs()
-    sys.stdout.flush()
-    sys.stderr.flush()
-    os._exit(code)
+    return run_node(ReferenceNode, NODE_NAME, (ReferenceNodeError, *PARAMETER_ERRORS), args)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,183 @@
+"""Helpers shared by the ROS nodes (plant_sim, reference_generator, controller, recorder).
+
+One place for what the nodes must agree on: the QoS of the loop topics, stamp <-> ns, the
+stamp rule of the loop, how a parameter is declared and described, and how a node process
+starts and ends (exit codes, fast exit from the command line).
+"""
+
+from __future__ import annotations
+
+import atexit
+import dataclasses
+import os
+import sys
+
+import rclpy
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import KeyValue
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+from rclpy.executors import ExternalShutdownException
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+STALE_WINDOW = 0.1   # s: a stamp at most this far back (and not 0) is a stale message, not a reset
+FUTURE_WINDOW = 1.0  # s: a stamp further ahead than this is rejected ...
+FUTURE_CONFIRM = 3   # ... unless this many in a row go on from each other (a clock jump)
+PARAMETER_ERRORS = (InvalidParameterTypeException, InvalidParameterValueException)
+
+
+def reliable_qos(depth: int, transient_local: bool = False) -> QoSProfile:
+    """Reliable keep-last QoS: the loop must lose nothing; latched for state topics."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
+                      reliability=ReliabilityPolicy.RELIABLE,
+                      durability=(DurabilityPolicy.TRANSIENT_LOCAL if transient_local
+                                  else DurabilityPolicy.VOLATILE))
+
+
+# The QoS both ends of a topic must agree on, so it is defined once.
+LOOP_QOS = reliable_qos(10)                          # measurement, reference, command
+STATE_QOS = reliable_qos(1, transient_local=True)    # latched state (plant_state, profile_state)
+
+
+def stamp_of(ns: int) -> Time:
+    """Return a ``builtin_interfaces/Time`` for ``ns`` nanoseconds."""
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def ns_of(stamp) -> int:
+    """Return the nanoseconds of a ``builtin_interfaces/Time`` (or ``Duration``)."""
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def kv(key: str, value) -> KeyValue:
+    """Return a DiagnosticStatus KeyValue: bools as true/false, floats as ``repr`` (exact)."""
+    if isinstance(value, bool):
+        text = "true" if value else "false"
+    elif isinstance(value, float):
+        text = repr(value)
+    else:
+        text = str(value)
+    return KeyValue(key=key, value=text)
+
+
+class StampGuard:
+    """The loop's rule for a new stamp ``ns`` against the last accepted one (both in ns).
+
+    Shared by the controller and the reference generator so both answer the same samples:
+    going back to 0 (a plant reset or restart) or by more than ``STALE_WINDOW`` (a clock jump
+    back) is a new run; going back less is a stale message. More than ``FUTURE_WINDOW`` ahead
+    is rejected unless ``FUTURE_CONFIRM`` such stamps in a row go on from each other (the
+    clock really jumped). What "the last accepted stamp" is stays with the caller.
+    """
+
+    def __init__(self):
+        self._future: list[int] = []
+
+    def problem(self, ns: int, last: int | None) -> str:
+        """Return '' if ``ns`` may be processed, else why not (from the past, far future)."""
+        if last is None:
+            return ""
+        if ns < last and ns != 0 and last - ns <= STALE_WINDOW * 1e9:
+            return f"is from the past ({(last - ns) * 1e-9:.6f} s before the last one)"
+        if ns - last > FUTURE_WINDOW * 1e9:
+            run = self._future
+            if run and 0 < ns - run[-1] <= FUTURE_WINDOW * 1e9:
+                run.append(ns)
+            else:
+                run[:] = [ns]
+            if len(run) < FUTURE_CONFIRM:
+                return f"is far in the future ({(ns - last) * 1e-9:.6f} s after the last one)"
+        self._future = []
+        return ""
+
+
+@dataclasses.dataclass(frozen=True)
+class Spec:
+    """How one parameter is declared: meaning with unit, range, whether it needs a restart."""
+
+    description: str
+    low: float | None = None
+    high: float | None = None
+    read_only: bool = True
+    constraints: str = ""
+
+
+def declare_parameters(node, defaults: dict, specs: dict, fallback: Spec) -> None:
+    """Declare each ``name: default`` with the descriptor of its spec (``fallback`` if none).
+
+    The range follows the default's type (integer or floating point; none for bools); an
+    integer default of a floating-point range is declared as a float, so that a YAML ``1``
+    does not make the parameter an integer.
+    """
+    for name, default in defaults.items():
+        spec = specs.get(name, fallback)
+        if isinstance(spec.low, float) and isinstance(default, int) \
+                and not isinstance(default, bool):
+            default = float(default)
+        descriptor = ParameterDescriptor(description=spec.description,
+                                         read_only=spec.read_only,
+                                         additional_constraints=spec.constraints)
+        if spec.low is not None and not isinstance(default, bool):
+            if isinstance(default, int):
+                descriptor.integer_range = [IntegerRange(from_value=int(spec.low),
+                                                         to_value=int(spec.high), step=0)]
+            elif isinstance(default, float):
+                descriptor.floating_point_range = [FloatingPointRange(
+                    from_value=float(spec.low), to_value=float(spec.high), step=0.0)]
+        node.declare_parameter(name, default, descriptor)
+
+
+def _spin(node) -> int:
+    rclpy.spin(node)
+    return 0
+
+
+def _destroy(node, code: int) -> int:
+    node.destroy_node()
+    return code
+
+
+def run_node(node_class, node_name: str, startup_errors: tuple, args=None, *, spin=_spin,
+             teardown=_destroy, fast_exit: bool = True,
+             quiet_after_shutdown: bool = True) -> int:
+    """Run ``node_class()`` until Ctrl-C, SIGTERM or shutdown; return the exit code (Jazzy).
+
+    ``startup_errors`` raised while starting are logged as ``cannot start: ...`` and give exit
+    code 1. ``spin(node)`` returns the code of a normal end, ``teardown(node, code)`` destroys
+    the node and returns the final code. With ``quiet_after_shutdown`` an error raised after a
+    signal has shut the context down inside a callback (e.g. "publisher's context is
+    invalid") is the requested shutdown, not an error. With ``fast_exit`` a command-line run
+    (``args`` None) ends through :func:`exit_now`.
+    """
+    rclpy.init(args=args)
+    node = None
+    code = 0
+    try:
+        node = node_class()
+        code = spin(node)
+    except startup_errors as exc:
+        rclpy.logging.get_logger(node_name).error(f"cannot start: {exc}")
+        code = 1
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except Exception:
+        if rclpy.ok() or not quiet_after_shutdown:
+            raise
+    finally:
+        if node is not None:
+            code = teardown(node, code)
+        rclpy.try_shutdown()
+    return code if args is not None or not fast_exit else exit_now(code)
+
+
+def exit_now(code: int) -> int:
+    """End the process now that rclpy is shut down: run the atexit handlers, skip teardown.
+
+    Tearing down numpy, scipy and python-control module by module takes 0.5-1 s, too long for
+    "exit within a second of SIGINT/SIGTERM"; nothing in them needs finalising. Only for the
+    command line (``args`` None): an in-process caller of ``main(args)`` gets the code back.
+    """
+    atexit._run_exitfuncs()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
