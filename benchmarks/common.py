@@ -56,14 +56,9 @@ def cpu_seconds(pid: int) -> float | None:
 
 def ros_bench_env(domain_id: int | None = None) -> dict:
     """Environment of an isolated local ROS graph for the benchmark's own processes."""
-    env = dict(os.environ)
-    env["ROS_DOMAIN_ID"] = str(150 + os.getpid() % 50 if domain_id is None else domain_id)
-    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    env.pop("ROS_LOCALHOST_ONLY", None)
-    env["RMW_IMPLEMENTATION"] = "rmw_fastrtps_cpp"
-    env["PYTHONUNBUFFERED"] = "1"
-    env.setdefault("RCUTILS_COLORIZED_OUTPUT", "0")
-    return env
+    from emps_control.launching import ros_env
+
+    return ros_env(150 + os.getpid() % 50 if domain_id is None else domain_id)
 
 
 class Proc:

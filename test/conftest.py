@@ -8,6 +8,7 @@ the node processes started through :mod:`emps_control.launching` inherit the sam
 from __future__ import annotations
 
 import os
+import pathlib
 import time
 
 import pytest
@@ -23,6 +24,13 @@ def session_domain_id() -> int:
     """Return the domain id of this pytest process: from the pid, in 1..200 (never 0)."""
     low, high = SESSION_DOMAIN_RANGE
     return low + os.getpid() % (high - low + 1)
+
+
+def benchmark_dir() -> pathlib.Path:
+    """EMPS benchmark data folder: ``EMPS_BENCHMARK_DIR`` or the shared data next to the repo."""
+    env = os.environ.get("EMPS_BENCHMARK_DIR")
+    repo = pathlib.Path(__file__).resolve().parents[1]
+    return pathlib.Path(env) if env else repo.parent / "shared" / "data" / "emps_benchmark"
 
 
 def pytest_configure(config):

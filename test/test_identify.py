@@ -2,11 +2,11 @@
 
 import json
 import math
-import os
 import pathlib
 
 import numpy as np
 import pytest
+from conftest import benchmark_dir
 
 from emps_control import identify
 from emps_control.config import load_params
@@ -15,16 +15,12 @@ REPO = pathlib.Path(__file__).resolve().parents[1]
 LEAD = 0.004
 
 
-def _benchmark_dir() -> pathlib.Path:
-    """Benchmark data folder: ``EMPS_BENCHMARK_DIR`` or the shared data next to the repo."""
-    env = os.environ.get("EMPS_BENCHMARK_DIR")
-    return pathlib.Path(env) if env else REPO.parent / "shared" / "data" / "emps_benchmark"
 
 
 @pytest.fixture(scope="module")
 def benchmark():
     """Identification result on DATA_EMPS.csv and the published values, or skip."""
-    folder = _benchmark_dir()
+    folder = benchmark_dir()
     csv, params = folder / "DATA_EMPS.csv", folder / "params.json"
     if not csv.is_file() or not params.is_file():
         pytest.skip(

@@ -2,11 +2,11 @@
 
 import json
 import math
-import os
 import pathlib
 
 import numpy as np
 import pytest
+from conftest import benchmark_dir
 
 from emps_control import compensation, identify, rig
 from emps_control.config import load_params
@@ -19,16 +19,12 @@ POSITION_TARGET_PCT = 0.02  # the benchmark's own simulation: 0.0138 %
 OBSERVER_TARGET_PCT = 10.0
 
 
-def _benchmark_dir() -> pathlib.Path:
-    """Benchmark data folder: ``EMPS_BENCHMARK_DIR`` or the shared data next to the repo."""
-    env = os.environ.get("EMPS_BENCHMARK_DIR")
-    return pathlib.Path(env) if env else REPO.parent / "shared" / "data" / "emps_benchmark"
 
 
 @pytest.fixture(scope="module")
 def csv():
     """Path of DATA_EMPS.csv, or skip."""
-    path = _benchmark_dir() / "DATA_EMPS.csv"
+    path = benchmark_dir() / "DATA_EMPS.csv"
     if not path.is_file():
         pytest.skip(f"EMPS benchmark data not found: {path} (set EMPS_BENCHMARK_DIR to the "
                     "folder holding DATA_EMPS.csv)")
