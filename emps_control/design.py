@@ -72,7 +72,6 @@ class Design:
     model: LinearModel
     K_p: np.ndarray          # (5,) plant-state feedback, u = ... - K_p x_p
     K_r: np.ndarray          # (4,) reference feedforward on [position, velocity, accel, jerk]
-    N_r: np.ndarray          # (5, 4) reference state x_r = N_r y_r
     K_d: np.ndarray          # scalar in an array: u = ... - K_d * x_ed
     N_d: np.ndarray          # (5,) steady-state plant state per unit disturbance torque
     Phi: np.ndarray          # (6, 6) augmented discrete plant
@@ -81,7 +80,6 @@ class Design:
     C: np.ndarray            # (2, 6)
     M_aug: np.ndarray        # (6, 2) current-estimator gain with disturbance model
     M_plain: np.ndarray      # (6, 2) current-estimator gain without it (zero last row)
-    observer_poles: np.ndarray
     disturbance_pole: complex
     amp_gain: float
     saturation: float
@@ -217,8 +215,8 @@ def design(params: PlantParams, settings: DesignSettings) -> Design:
         z_d = poles[int(np.argmin(np.abs(poles - float(z_d.real) ** scale)))]
 
     return Design(
-        sample_period=ts, model=model, K_p=k_p, K_r=k_r, N_r=n_r, K_d=np.array(k_d),
+        sample_period=ts, model=model, K_p=k_p, K_r=k_r, K_d=np.array(k_d),
         N_d=n_d, Phi=phi, Gamma=gam[:, 0].copy(), Gamma_E=gam[:, 1].copy(), C=c, M_aug=m_aug,
-        M_plain=m_plain, observer_poles=poles, disturbance_pole=complex(z_d),
+        M_plain=m_plain, disturbance_pole=complex(z_d),
         amp_gain=params.amp_gain, saturation=params.saturation,
         encoder_resolution=params.encoder_resolution)

@@ -62,11 +62,6 @@ class Observer:
             self.x[5] = 0.0
 
     @property
-    def plant_state(self) -> np.ndarray:
-        """Estimated plant state ``x_ep``."""
-        return self.x[:5]
-
-    @property
     def disturbance(self) -> float:
         """Estimated disturbance ``x_ed`` (N m on the screw)."""
         return float(self.x[5])

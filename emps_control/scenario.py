@@ -14,7 +14,7 @@ import numpy as np
 from emps_plant_sim.params import PlantParams, load_plant_params
 from emps_plant_sim.simulator import PlantSimulator
 
-from .config import load_config, load_params
+from .config import load_config
 from .controller import Controller
 from .design import DesignSettings, design
 from .friction_model import FrictionModel, FrictionModelParams
@@ -169,5 +169,4 @@ def metrics(scenario: str, profile: Profile, data: dict, resolution: float) -> d
     return result
 
 
-__all__ = ["SCENARIOS", "Setup", "run", "measurement_drops", "metrics", "load_force_of",
-           "load_params"]
+__all__ = ["SCENARIOS", "Setup", "run", "measurement_drops", "metrics", "load_force_of"]

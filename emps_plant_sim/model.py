@@ -15,9 +15,6 @@ import numpy as np
 
 from .params import PlantParams
 
-STATE_NAMES = ("motor_torque", "motor_angle", "motor_velocity", "screw_angle", "screw_velocity")
-MEASUREMENT_NAMES = ("motor_velocity", "carriage_position")
-
 
 @dataclasses.dataclass(frozen=True)
 class LinearModel:
