@@ -207,13 +207,12 @@ def python_control_baseline(setup, horizon: float = BASELINE_HORIZON, repeats: i
 _PROFILE_GROUPS = {
     "reference Profile.sample": ("reference.py", "sample"),
     "Controller.step": ("controller.py", "step"),
-    "  Observer.correct": ("observer.py", "correct"),
     "  Observer.predict": ("observer.py", "predict"),
     "PlantSimulator.step": ("simulator.py", "step"),
-    "  stick/slip events (_internal_step)": ("simulator.py", "_internal_step"),
-    "  _first_event (numpy masks)": ("simulator.py", "_first_event"),
+    "  no-event samples (_no_event_sample)": ("simulator.py", "_no_event_sample"),
+    "  stick/slip events (_step_with_events)": ("simulator.py", "_step_with_events"),
     "  _measure": ("simulator.py", "_measure"),
-    "PlantSimulator.truth": ("simulator.py", "truth"),
+    "PlantSimulator.friction_torque": ("simulator.py", "friction_torque"),
 }
 
 
@@ -261,76 +260,13 @@ def profile_core(setup) -> dict:
             sim.step(u[k])
         return sim
     comp["plant step (+measure)"], sim = best_of(replay_plant, 3)
-    comp["plant truth()"] = best_of(lambda: [sim.truth() for _ in range(n)], 3)[0]
+    comp["plant state read (x, friction_torque)"] = best_of(
+        lambda: [(sim.x.tolist(), sim.friction_torque()) for _ in range(n)], 3)[0]
     run_best = best_of(lambda: _core_run(setup, controller, profile), 3)[0]
     comp["run loop bookkeeping (rest)"] = max(0.0, run_best - sum(comp.values()))
     return {"cprofile_percent_of_run": groups, "cprofile_top_tottime": top_rows,
             "replay_us_per_step": {k: round(v / n * 1e6, 2) for k, v in comp.items()},
             "run_us_per_step": round(run_best / n * 1e6, 2)}
-
-
-# ----------------------------------------------------------------------------- prototypes
-def prototypes(setup, rounds: int = 7) -> dict:
-    """Steps/s of benchmark-local fast-path prototypes (fastpath.py), interleaved best-of.
-
-    Measured with OpenBLAS on one thread (see :func:`blas_threads_comparison`), so that the
-    thread hand-off stalls of the stick/slip events' ``expm`` do not drown the Python-level
-    differences; ``core`` is measured the same way.
-    """
-    with single_thread_blas():
-        return _prototypes(setup, rounds)
-
-
-def _prototypes(setup, rounds: int) -> dict:
-    import fastpath as fp
-
-    from emps_control.friction_model import FrictionModel
-    from emps_control.scenario import load_force_of, run
-    from emps_plant_sim.simulator import PlantSimulator
-
-    base_ctrl = setup.build_controller()
-    mode = base_ctrl.compensation
-    fast_ctrl = fp.FastController(
-        base_ctrl.design, FrictionModel(base_ctrl.friction_model.params,
-                                        base_ctrl.design.sample_period,
-                                        setup.model.encoder_resolution), mode)
-    profile = setup.profile(BENCH_SCENARIO)
-    fast_profile = fp.FastProfile(profile)
-    force = load_force_of(BENCH_SCENARIO)
-
-    def make(ctrl, prof, runner="core", plant_class=PlantSimulator):
-        def go():
-            ctrl.reset(keep_adapted=False)
-            if runner == "core":
-                return run(setup.plant, ctrl, prof, force)
-            return fp.fast_run(setup.plant, ctrl, prof, force, plant_class=plant_class)
-        return go
-
-    configs = {
-        "core": make(base_ctrl, profile),
-        "only FastProfile": make(base_ctrl, fast_profile),
-        "only FastController": make(fast_ctrl, profile),
-        "only FastPlant (+fast_run loop)": make(base_ctrl, profile, "fast", fp.FastPlant),
-        "only fast_run loop": make(base_ctrl, profile, "fast"),
-        "FastProfile+FastController": make(fast_ctrl, fast_profile),
-        "+fast_run loop": make(fast_ctrl, fast_profile, "fast"),
-        "+FastPlant (all)": make(fast_ctrl, fast_profile, "fast", fp.FastPlant),
-    }
-    reference = configs["core"]()
-    n = len(reference["time"])
-    deviation = {}
-    for name, go in configs.items():
-        out = go()
-        deviation[name] = float(np.max(np.abs(out["u_servo"] - reference["u_servo"])))
-    best = {name: float("inf") for name in configs}
-    for _ in range(rounds):
-        for name, go in configs.items():
-            start = time.perf_counter()
-            go()
-            best[name] = min(best[name], time.perf_counter() - start)
-    core = best["core"]
-    return {name: {"steps_per_s": round(n / t), "gain_vs_core": round(core / t, 2),
-                   "max_u_servo_diff_V": deviation[name]} for name, t in best.items()}
 
 
 def expm_latency(samples: int = 200) -> dict:
@@ -445,20 +381,14 @@ def run_offline(with_blas_comparison: bool = True) -> dict:
     log("offline: profile (OpenBLAS on one thread)")
     with single_thread_blas():
         prof = profile_core(setup)
-    log("offline: fast-path prototypes (OpenBLAS on one thread)")
-    proto = prototypes(setup)
-    log(f"  core {proto['core']['steps_per_s']} -> all fast paths "
-        f"{proto['+FastPlant (all)']['steps_per_s']} steps/s")
     result = {
         "offline_steps_per_s": core["steps_per_s"],
         "evaluation_wall_s": evaluation["wall_s"],
         "python_control_steps_per_s": base["steps_per_s"],
         "speedup_vs_python_control": core["steps_per_s"] / base["steps_per_s"],
         "speedup_vs_python_control_cpu": core["steps_per_cpu_s"] / base["steps_per_cpu_s"],
-        "speedup_prototypes_vs_python_control": (proto["+FastPlant (all)"]["steps_per_s"]
-                                                 / base["steps_per_s"]),
         "offline_core": core, "evaluation": evaluation, "python_control_baseline": base,
-        "profile": prof, "prototypes": proto, "expm_latency": expm_latency(),
+        "profile": prof, "expm_latency": expm_latency(),
         "openblas_num_threads_env": os.environ.get("OPENBLAS_NUM_THREADS"),
     }
     if with_blas_comparison:

@@ -28,9 +28,9 @@ class Controller:
     """State feedback + reference feedforward + observer + friction compensation (fig. 3)."""
 
     def __init__(self, design: Design, friction_model: FrictionModel, compensation: str = "linear"):
+        self.observer = Observer(design)
         self._use_design(design)
         self.friction_model = friction_model
-        self.observer = Observer(design)
         self._strategy = comp.create(compensation)
         self._pending = None
         self._structure = None
@@ -40,10 +40,22 @@ class Controller:
         self.reset()
 
     def _use_design(self, design: Design) -> None:
+        """Take the gains of ``design`` (the observer must already use it)."""
         self.design = design
-        self._feedback = np.concatenate([-design.K_p, [0.0], design.K_r])
+        self._feedback = np.concatenate([-design.K_p, [0.0], design.K_r])   # on [x_e, y_r]
         self._k_d = float(design.K_d)
-        self._feedback_operand = np.zeros(10)
+        self._gear = design.model.gear_ratio
+        # One matrix per (observer augmented, measurement valid) on [x_e, y, y_r]: rows 0-5
+        # the corrected estimate (no correction without a measurement), row 6 the feedback
+        # K_r y_r - K_p x_ep on that corrected estimate, so a sample needs a single product.
+        self._fused = {}
+        for augmented in (True, False):
+            for measured in (True, False):
+                correct = (self.observer.correction(augmented) if measured
+                           else np.hstack([np.eye(6), np.zeros((6, 2))]))
+                feedback = np.concatenate([self._feedback[:6] @ correct, design.K_r])
+                self._fused[augmented, measured] = np.vstack(
+                    [np.hstack([correct, np.zeros((6, 4))]), feedback])
 
     @property
     def compensation(self) -> str:
@@ -63,8 +75,8 @@ class Controller:
         if design.sample_period != self.design.sample_period:
             raise ValueError(f"set_design: sample period {design.sample_period!r} s differs "
                              f"from the running {self.design.sample_period!r} s")
-        self._use_design(design)
         self.observer.design = design
+        self._use_design(design)
 
     def reset(self, keep_adapted: bool = True) -> None:
         """Observer to rest, friction model filter cleared (adapted ``M_S+-`` kept by default)."""
@@ -108,49 +120,54 @@ class Controller:
 
     def step(self, motor_velocity: float | None, carriage_position: float | None,
              ref: ReferenceSample) -> ControllerOutput:
-        """Compute the control signal for this sample; a None measurement skips the correction."""
-        d = self.design
+        """Compute the control signal for this sample; a None measurement skips the correction.
+
+        The hot path of every closed-loop sample, so written for speed: the correction and the
+        state feedback are one product (see :meth:`_use_design`), the prediction another, and
+        everything in between is Python floats.
+        """
         if self._pending is not None:
             self._strategy, self._pending = self._pending, None
+        obs = self.observer
         measured = motor_velocity is not None and carriage_position is not None
+        y = (motor_velocity, carriage_position) if measured else (0.0, 0.0)
+        x = self._fused[obs.augmented, measured].dot(
+            np.array([*obs.x.tolist(), *y, *ref])).tolist()
+        u_feedback = x.pop()
         if measured:
-            self.observer.correct(motor_velocity, carriage_position)
+            if not obs.augmented:
+                x[5] = 0.0
             position_error = ref.position - carriage_position
         else:
-            position_error = ref.position - d.model.gear_ratio * self.observer.x[3]
-        moving = ref.velocity != 0.0 or ref.acceleration != 0.0
-        structure = self._strategy.select(moving)
+            position_error = ref.position - self._gear * x[3]
+        structure = self._strategy.select(ref.velocity != 0.0 or ref.acceleration != 0.0)
         fm = self.friction_model
         m_frs = fm.evaluate(ref.velocity, position_error) if structure.uses_friction_model else 0.0
-        self._transfer(structure, m_frs)
+        previous, self._structure = self._structure, structure
+        obs.augmented = structure.augmented
+        if previous is not None and previous is not structure and previous.name != structure.name:
+            x = self._transfer(previous, structure, m_frs, x)
+            u_feedback = float(self._feedback @ np.array([*x, *ref]))
         self._m_frs = m_frs
-        x_ed = self.observer.disturbance
+        x_ed = x[5]
         if structure.uses_friction_model and measured:
             fm.adapt_step(ref.velocity, x_ed)     # not on a predicted (unmeasured) estimate
-        # K_r y_r - K_p x_ep as one product on [x_e, y_r].
-        z = self._feedback_operand
-        z[:6] = self.observer.x
-        z[6:] = ref
-        u_feedback = float(self._feedback @ z)
-        law = structure.law(x_ed, m_frs, self._k_d, d.amp_gain)
+        law = structure.law(x_ed, m_frs, self._k_d, self.design.amp_gain)
         u_ctrl = u_feedback + law.u_disturbance
-        u_servo = min(max(u_ctrl + law.u_feedforward, -d.saturation), d.saturation)
+        saturation = self.design.saturation
+        u_servo = min(max(u_ctrl + law.u_feedforward, -saturation), saturation)
         u_observer = u_servo - law.u_feedforward
-        self.observer.predict(u_observer, law.f_d)
+        obs.predict(u_observer, law.f_d, x)
         self._f_d = law.f_d
         self.last = ControllerOutput(u_servo, u_observer, x_ed, m_frs, position_error,
                                      structure.name)
         return self.last
 
-    def _transfer(self, structure: comp.Compensation, m_frs: float) -> None:
-        """Convert the observer state when the active structure changes (bumpless switch)."""
-        previous, self._structure = self._structure, structure
-        self.observer.augmented = structure.augmented
-        if previous is None or previous is structure or previous.name == structure.name:
-            return
+    def _transfer(self, previous: comp.Compensation, structure: comp.Compensation,
+                  m_frs: float, x: list) -> list:
+        """Return the estimate ``x`` in the new structure's representation (bumpless switch)."""
         if not structure.augmented:
-            self.observer.x[5] = 0.0
-            return
+            return [*x[:5], 0.0]
         # The representation changes at the friction model output the old estimate refers to
         # (the previous sample's), so a new output of the model then acts through the new law
         # (e.g. the break-away kick at the start of a motion). Coming from a structure without
@@ -158,4 +175,4 @@ class Controller:
         n_d = self.design.N_d
         old = previous.offset(n_d) if previous.augmented else np.zeros(6)
         m_ref = self._m_frs if previous.uses_friction_model else m_frs
-        self.observer.x = self.observer.x + m_ref * (old - structure.offset(n_d))
+        return (np.array(x) + m_ref * (old - structure.offset(n_d))).tolist()

@@ -13,7 +13,9 @@ class Observer:
     ``augmented=False`` is the plain observer of figure 6: the disturbance state is held at zero
     and the gain without disturbance model is used. The injected friction model output ``f_d``
     enters at the disturbance input (``E - L F`` of A4c; ``F`` is zero for the EMPS).
-    Each update is one fused matrix product (the hot path of every closed-loop sample).
+    The measurement update ``x + M (y - C x)`` is applied by ``Controller.step``, fused with the
+    state feedback on the corrected estimate into one product (its matrix: :meth:`correction`);
+    the time update is :meth:`predict`.
     """
 
     def __init__(self, design: Design):
@@ -35,29 +37,27 @@ class Observer:
             augmented: np.hstack([np.eye(6) - gain @ design.C, gain])
             for augmented, gain in ((True, design.M_aug), (False, design.M_plain))}
         self._predict = np.hstack([design.Phi, design.Gamma[:, None], design.Gamma_E[:, None]])
-        self._operand = np.zeros(8)   # [x, y] or [x, u, f_d], reused to avoid allocations
+
+    def correction(self, augmented: bool) -> np.ndarray:
+        """``[I - M C | M]``: the corrected estimate from ``[x, y]``, with or without ``x_ed``.
+
+        Without the disturbance model the corrected ``x_ed`` must then be set to zero.
+        """
+        return self._correct[augmented]
 
     def reset(self, x=None) -> None:
         """Start from rest (or from a given estimate)."""
         self.x = np.zeros(6) if x is None else np.array(x, dtype=float)
 
-    def correct(self, motor_velocity: float, carriage_position: float) -> None:
-        """Measurement update with the tacho motor velocity and the encoder position."""
-        z = self._operand
-        z[:6] = self.x
-        z[6] = motor_velocity
-        z[7] = carriage_position
-        self.x = self._correct[self.augmented] @ z
-        if not self.augmented:
-            self.x[5] = 0.0
+    def predict(self, u_pc: float, f_d: float, x: list | None = None) -> None:
+        """Time update to the next sample with the control signal the plant saw and ``f_d``.
 
-    def predict(self, u_pc: float, f_d: float) -> None:
-        """Time update to the next sample with the control signal the plant saw and ``f_d``."""
-        z = self._operand
-        z[:6] = self.x
-        z[6] = u_pc
-        z[7] = f_d
-        self.x = self._predict @ z
+        ``x`` is the current estimate as a list of floats when the caller has it so (the
+        controller's fused step), which saves converting :attr:`x`.
+        """
+        if x is None:
+            x = self.x.tolist()
+        self.x = self._predict.dot(np.array([*x, u_pc, f_d]))
         if not self.augmented:
             self.x[5] = 0.0
 

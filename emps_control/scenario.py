@@ -120,9 +120,10 @@ def run(plant: PlantParams, controller: Controller, profile: Profile, load_force
             "load_force")
     rows = []
     fm = controller.friction_model
+    gear = plant.gear_ratio
     for k in range(n):
         t = k * ts
-        sim.load_force = load_force(t)
+        sim.load_force = force = load_force(t)
         meas = sim.measure()
         ref = profile.sample(t)
         if lost is not None and lost(k):
@@ -131,10 +132,12 @@ def run(plant: PlantParams, controller: Controller, profile: Profile, load_force
             result = controller.step(None, None, ref)
         else:
             result = controller.step(meas.motor_velocity, meas.carriage_position, ref)
-        truth = sim.truth()
-        rows.append((t, ref.position, ref.velocity, truth.carriage_position,
-                     meas.carriage_position, truth.motor_velocity, result.u_servo, result.x_ed,
-                     result.m_frs, truth.friction_torque, fm.ms_pos, fm.ms_neg, sim.load_force))
+        # The true state of sample k (what PlantSimulator.truth gives) read directly: a
+        # Truth per sample would be a noticeable share of the loop's time.
+        x = sim.x.tolist()
+        rows.append((t, ref.position, ref.velocity, gear * x[3], meas.carriage_position, x[2],
+                     result.u_servo, result.x_ed, result.m_frs, sim.friction_torque(),
+                     fm.ms_pos, fm.ms_neg, force))
         sim.step(result.u_servo)
     columns = np.array(rows, dtype=float).T
     out = dict(zip(keys, columns))

@@ -59,6 +59,11 @@ class _Mode:
         self.augmented = np.zeros((n + m, n + m))
         self.augmented[:n, :n] = a
         self.augmented[:n, n:] = b
+        # A state whose derivative is identically zero (the screw while it sticks) stays
+        # exactly constant; expm's round-off would let it creep by ~1e-16 of the other states
+        # per step. Its rows of every discretisation are set to the identity's.
+        self._frozen = ~self.augmented.any(axis=1)
+        self._frozen_rows = np.eye(n + m)[self._frozen]
         phi, gamma = self._discretise(step)
         # The durations propagate() is asked for most (a whole internal step, and half of one
         # for the Stribeck midpoint), discretised once.
@@ -76,11 +81,7 @@ class _Mode:
     def _discretise(self, duration: float):
         n = self.states
         full = scipy.linalg.expm(self.augmented * duration)
-        # A state whose derivative is identically zero (the screw while it sticks) stays
-        # exactly constant; expm's round-off would let it creep by ~1e-16 of the other states
-        # per step.
-        frozen = ~self.augmented.any(axis=1)
-        full[frozen] = np.eye(full.shape[0])[frozen]
+        full[self._frozen] = self._frozen_rows
         return full[:n, :n], full[:n, n:]
 
     def propagate(self, x: np.ndarray, inputs: np.ndarray, duration: float) -> np.ndarray:
@@ -137,18 +138,19 @@ class PlantSimulator:
 
     def truth(self) -> Truth:
         """Return the true state at the current sample instant."""
-        x, i = self.x, self._i
+        torque, angle, velocity, screw_angle, screw_velocity = self.x.tolist()
+        i = self._i
+        # Positional, in the field order (half the cost of keywords): runs for every sample.
         return Truth(
-            time=self.time, motor_angle=x[1], motor_velocity=x[2], screw_angle=x[3],
-            screw_velocity=x[4], carriage_position=i * x[3], carriage_velocity=i * x[4],
-            motor_torque=x[0], friction_torque=self.friction_torque(), load_force=self.load_force,
-            sticking=self.mode == STICK)
+            self.time, angle, velocity, screw_angle, screw_velocity, i * screw_angle,
+            i * screw_velocity, torque, self.friction_torque(), self.load_force,
+            self.mode == STICK)
 
     def friction_torque(self) -> float:
         """Friction torque acting on the screw now (N m, signed, opposing motion)."""
         if self.mode == STICK:
-            return self._net_torque(self.x)
-        return self.friction.sliding(self.x[4], self.direction)
+            return self._net_torque(self.x.tolist())
+        return self.friction.sliding(float(self.x[4]), self.direction)
 
     # ------------------------------------------------------------------------- stepping
     def step(self, u_servo: float) -> None:
@@ -158,6 +160,46 @@ class PlantSimulator:
         if not math.isfinite(u):
             raise ValueError(f"u_servo must be finite, got {u_servo!r}")
         self.u_applied = u
+        if not self._no_event_sample(u):
+            self._step_with_events(u)
+        self.samples += 1
+        self._measurement = self._measure()
+
+    def _no_event_sample(self, u: float) -> bool:
+        """Advance a whole sample if no internal step ends outside the current mode.
+
+        All but a few samples around each stick/slip transition take this path, so it is
+        written for speed: the inputs of :meth:`_inputs` inline, one product, and Python
+        ``min``/``max`` on the 10 event values (a numpy reduction costs more than the product).
+        Leaves the state alone when it returns False.
+        """
+        x = self.x
+        load = self.load_force * self._i
+        if self.mode == SLIP:
+            velocity = x[4]
+            if self.friction.stribeck_active(velocity):
+                return False        # friction varies over the sample: internal steps
+            mode = self._slip
+            load += self.friction.static_part(self.direction, velocity)
+        else:
+            mode = self._stick
+        z = self._fast_operand
+        z[:5] = x
+        z[5] = u
+        z[6] = load
+        values = mode.fast.dot(z)
+        events = values[:self._n].tolist()
+        if self.mode == SLIP:
+            ok = min(events) > 0.0 if self.direction > 0 else max(events) < 0.0
+        else:   # sticking: the net torque is the coupling torque (the events) less ``load``
+            ok = (max(events) - load <= self.friction.breakaway_pos
+                  and min(events) - load >= self.friction.breakaway_neg)
+        if ok:
+            self.x = values[self._n:]
+        return ok
+
+    def _step_with_events(self, u: float) -> None:
+        """Advance one sample in which the mode changes (or Stribeck friction acts)."""
         remaining = self._n
         while remaining:
             if self.mode == SLIP and self.friction.stribeck_active(self.x[4]):
@@ -166,8 +208,6 @@ class PlantSimulator:
                 continue
             mode = self._current()
             inputs = self._inputs(u)
-            if remaining == self._n and self._no_event_sample(mode, inputs):
-                break
             states = (mode.stack[:remaining * 5] @ np.concatenate((self.x, inputs))).reshape(
                 remaining, 5)
             hit = self._first_event(states)
@@ -178,25 +218,6 @@ class PlantSimulator:
                 self.x = states[hit - 1]
             self._internal_step(u)
             remaining -= hit + 1
-        self.samples += 1
-        self._measurement = self._measure()
-
-    def _no_event_sample(self, mode: _Mode, inputs: np.ndarray) -> bool:
-        """Advance a whole sample if no internal step ends outside the current mode."""
-        z = self._fast_operand
-        z[:5] = self.x
-        z[5:] = inputs
-        values = mode.fast @ z
-        events = values[:self._n]
-        if self.mode == SLIP:
-            ok = events.min() > 0.0 if self.direction > 0 else events.max() < 0.0
-        else:
-            load = self.load_force * self._i
-            ok = (events.max() - load <= self.friction.breakaway_pos
-                  and events.min() - load >= self.friction.breakaway_neg)
-        if ok:
-            self.x = values[self._n:]
-        return ok
 
     def _current(self) -> _Mode:
         return self._slip if self.mode == SLIP else self._stick
@@ -215,7 +236,7 @@ class PlantSimulator:
             load += self.friction.static_part(self.direction, velocity)
         return np.array([u, load])
 
-    def _net_torque(self, x: np.ndarray) -> float:
+    def _net_torque(self, x: np.ndarray | list) -> float:
         """Torque the coupling and the load force put on the screw, friction aside."""
         p = self.params
         return p.stiffness * (x[1] - x[3]) + p.damping * (x[2] - x[4]) - self.load_force * self._i
@@ -293,9 +314,8 @@ class PlantSimulator:
     def _measure(self) -> Measurement:
         p = self.params
         noise = self._rng.normal(0.0, p.tacho_noise_std) if p.tacho_noise_std > 0 else 0.0
-        tacho = p.tacho_gain * self.x[2] + p.tacho_offset + noise
+        _, _, velocity, screw_angle, _ = self.x.tolist()   # floats: cheaper arithmetic
+        tacho = p.tacho_gain * velocity + p.tacho_offset + noise
         # Round to the nearest count: the quantisation error is symmetric, +-half a count.
-        counts = int(math.floor(self._i * self.x[3] / p.encoder_resolution + 0.5))
-        return Measurement(
-            motor_velocity=tacho / p.tacho_gain, carriage_position=counts * p.encoder_resolution,
-            encoder_counts=counts, tacho_voltage=tacho)
+        counts = math.floor(self._i * screw_angle / p.encoder_resolution + 0.5)
+        return Measurement(tacho / p.tacho_gain, counts * p.encoder_resolution, counts, tacho)

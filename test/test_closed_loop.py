@@ -3,8 +3,10 @@
 import numpy as np
 import pytest
 
+from emps_control import compensation
 from emps_control.evaluate import adapt
 from emps_control.scenario import SCENARIOS, Setup, load_force_of, metrics, run
+from emps_plant_sim.simulator import PlantSimulator
 
 BAND_UM = 1.25 * (1 + 1e-9)     # one encoder count; float slack of reference - counts * res
 
@@ -221,3 +223,78 @@ def test_deterministic(setup):
     _, b = _run(setup, "reversal", "switched")
     for key in a:
         np.testing.assert_array_equal(a[key], b[key])
+
+
+class _PlainController:
+    """``Controller.step`` written out plainly in numpy: correction, switch, law, prediction."""
+
+    def __init__(self, setup, mode):
+        probe = setup.build_controller(mode)          # its design and a friction model of its own
+        self.d, self.fm = probe.design, probe.friction_model
+        self.strategy = compensation.create(mode)
+        self.structure, self.m_frs, self.augmented, self.x = None, 0.0, True, np.zeros(6)
+        self.f_d = 0.0
+
+    def step(self, motor_velocity, carriage_position, ref):
+        """Return ``u_servo`` and ``x_ed``; the estimate is left corrected (see predict)."""
+        d, x, measured = self.d, self.x, motor_velocity is not None
+        if measured:
+            gain = d.M_aug if self.augmented else d.M_plain
+            x = x + gain @ (np.array([motor_velocity, carriage_position]) - d.C @ x)
+            if not self.augmented:
+                x[5] = 0.0
+            error = ref.position - carriage_position
+        else:
+            error = ref.position - d.model.gear_ratio * x[3]
+        structure = self.strategy.select(ref.velocity != 0.0 or ref.acceleration != 0.0)
+        m_frs = self.fm.evaluate(ref.velocity, error) if structure.uses_friction_model else 0.0
+        previous, self.structure, self.augmented = self.structure, structure, structure.augmented
+        if previous is not None and previous.name != structure.name:
+            if structure.augmented:
+                old = previous.offset(d.N_d) if previous.augmented else np.zeros(6)
+                m_ref = self.m_frs if previous.uses_friction_model else m_frs
+                x = x + m_ref * (old - structure.offset(d.N_d))
+            else:
+                x[5] = 0.0
+        self.m_frs = m_frs
+        if structure.uses_friction_model and measured:
+            self.fm.adapt_step(ref.velocity, x[5])
+        law = structure.law(x[5], m_frs, float(d.K_d), d.amp_gain)
+        u = d.K_r @ np.array(ref) - d.K_p @ x[:5] + law.u_disturbance + law.u_feedforward
+        self.x, self.f_d = x, law.f_d
+        return min(max(u, -d.saturation), d.saturation), x[5]
+
+    def predict(self, u_observer):
+        """Time update with the controller's ``u_observer`` (the two stay on one trajectory)."""
+        d = self.d
+        self.x = d.Phi @ self.x + d.Gamma * u_observer + d.Gamma_E * self.f_d
+        if not self.augmented:
+            self.x[5] = 0.0
+
+
+@pytest.mark.parametrize("mode", compensation.NAMES)
+def test_fused_controller_step_is_the_plain_law(setup, mode):
+    """The fused all-float ``Controller.step`` is the plain law to round-off.
+
+    Over the reversal, with every 20th measurement missing and a compensation switch in the
+    cruise, the plain numpy evaluation gets the same measurements and references.
+    """
+    controller, plain = setup.build_controller(mode), _PlainController(setup, mode)
+    profile = setup.profile("reversal")
+    sim = PlantSimulator(setup.plant)
+    ts = setup.plant.sample_period
+    k_switch = int(round((profile.events["cruise_start"] + 0.02) / ts))
+    new = {"linear": "none", "none": "injected"}.get(mode, "linear")
+    for k in range(int(round(profile.duration / ts)) + 1):
+        ref, meas = profile.sample(k * ts), sim.measure()
+        y = (None, None) if k % 20 == 3 else (meas.motor_velocity, meas.carriage_position)
+        if k == k_switch:
+            controller.set_compensation(new)
+            plain.strategy = compensation.create(new)
+        out = controller.step(*y, ref)
+        u_servo, x_ed = plain.step(*y, ref)
+        plain.predict(out.u_observer)
+        assert abs(out.u_servo - u_servo) < 1e-9, (k, out.u_servo, u_servo)
+        assert abs(out.x_ed - x_ed) < 1e-12, (k, out.x_ed, x_ed)
+        np.testing.assert_allclose(controller.observer.x, plain.x, rtol=1e-9, atol=1e-12)
+        sim.step(out.u_servo)
