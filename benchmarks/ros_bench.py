@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+import subprocess
 import sys
 import tempfile
 import time
@@ -20,7 +21,6 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from common import ROOT, VENV_BIN, Proc, cpu_seconds, log, processes, ros_bench_env  # noqa: E402,I001
 
 PROBE = Path(__file__).resolve().parent / "ros_probe.py"
-EVENTS_LAUNCHER = Path(__file__).resolve().parent / "events_launcher.py"
 PYTHON = sys.executable
 NODES = ("plant_sim", "reference_generator", "controller")
 NODE_MODULES = {"plant_sim": ROOT / "emps_plant_sim" / "node.py",
@@ -64,6 +64,19 @@ def _cpu_in_window(series, window):
             for name in start[1] if start[1][name] is not None and end[1].get(name) is not None}
 
 
+# What a user of a real-time drive does: ``ros2 run --prefix 'chrt -f 20' ...`` (SCHED_FIFO,
+# inherited by every thread of the node, DDS's included).
+FIFO_PREFIX = ("chrt", "-f", "20")
+
+
+def fifo_allowed() -> bool:
+    """Whether this user may run processes under SCHED_FIFO (root or CAP_SYS_NICE)."""
+    try:
+        return subprocess.run([*FIFO_PREFIX, "true"], capture_output=True).returncode == 0
+    except OSError:
+        return False
+
+
 def nodes_missing() -> str | None:
     """Why the node graph cannot be benchmarked (None if the executables and modules exist)."""
     missing = [name for name in NODES if not (VENV_BIN / name).is_file()]
@@ -73,15 +86,16 @@ def nodes_missing() -> str | None:
 
 
 def pingpong(env: dict, logs: Path, warmup: float = 2.0, duration: float = 10.0,
-             executor: str = "single") -> dict:
+             executor: str = "events", prefix=()) -> dict:
     """Measure (a): round trips/s of two bare rclpy processes with the loop's types and QoS."""
-    extra = ["events"] if executor == "events" else []
+    extra = [executor]
+    tag = f"{executor}{'_fifo' if prefix else ''}"
     with processes() as procs:
-        pong = Proc([PYTHON, str(PROBE), "pong", *extra], env, logs / f"pong_{executor}.log",
-                    "pong")
+        pong = Proc([*prefix, PYTHON, str(PROBE), "pong", *extra], env,
+                    logs / f"pong_{tag}.log", "pong")
         procs.append(pong)
-        ping = Proc([PYTHON, str(PROBE), "ping", str(warmup), str(duration), *extra], env,
-                    logs / f"ping_{executor}.log", "ping")
+        ping = Proc([*prefix, PYTHON, str(PROBE), "ping", str(warmup), str(duration), *extra],
+                    env, logs / f"ping_{tag}.log", "ping")
         procs.append(ping)
         series = []
         finished = _wait(ping, warmup + duration + 60.0, ({"pong": pong}, series))
@@ -98,24 +112,26 @@ def pingpong(env: dict, logs: Path, warmup: float = 2.0, duration: float = 10.0,
 
 
 def node_loop(env: dict, logs: Path, mode: str, warmup: float, duration: float,
-              plant_params=(), tag: str | None = None, events: bool = False) -> dict:
-    """Measure (b)/(c): the three nodes closed in ``mode``, via the monitor and plant_state."""
+              plant_params=(), tag: str | None = None, executor: str = "events",
+              prefix=()) -> dict:
+    """Measure (b)/(c): the three nodes closed in ``mode``, via the monitor and plant_state.
+
+    Every node and the monitor spin on ``executor`` (the nodes' ``executor`` parameter); each
+    node's command line starts with ``prefix`` (as ``ros2 run --prefix``, e.g. ``chrt -f 20``).
+    """
     tag = f"{tag or mode}_"
     with processes() as procs:
         started = {}
-        plant_args = ["--ros-args", "-p", f"timing_mode:={mode}", "-p", "autostart:=false"]
+        common = ["--ros-args", "-p", f"executor:={executor}"]
+        plant_args = [*common, "-p", f"timing_mode:={mode}", "-p", "autostart:=false"]
         for param in plant_params:
             plant_args += ["-p", param]
-        for name, args in (("plant_sim", plant_args), ("reference_generator", []),
-                           ("controller", [])):
-            cmd = ([PYTHON, str(EVENTS_LAUNCHER), name] if events else [str(VENV_BIN / name)])
-            if events and not args:
-                args = ["--ros-args"]
-            started[name] = Proc([*cmd, *args], env, logs / f"{tag}{name}.log", name)
+        for name, args in (("plant_sim", plant_args), ("reference_generator", common),
+                           ("controller", common)):
+            started[name] = Proc([*prefix, str(VENV_BIN / name), *args], env,
+                                 logs / f"{tag}{name}.log", name)
             procs.append(started[name])
-        monitor_args = ["monitor", str(warmup), str(duration), "start"]
-        if mode == "realtime":
-            monitor_args.append("latency")
+        monitor_args = ["monitor", str(warmup), str(duration), "start", executor]
         monitor = Proc([PYTHON, str(PROBE), *monitor_args], env, logs / f"{tag}monitor.log",
                        "monitor")
         procs.append(monitor)
@@ -143,45 +159,56 @@ def node_loop(env: dict, logs: Path, mode: str, warmup: float, duration: float,
 
 
 def run_ros(pingpong_s: float = 10.0, lockstep_s: float = 10.0, realtime_s: float = 30.0) -> dict:
-    """All ROS figures (see README); node figures are None with a reason if the nodes fail."""
+    """All ROS figures (see README); node figures are None with a reason if the nodes fail.
+
+    The headline figures use rclpy's EventsExecutor everywhere (the nodes' default); the
+    ``*_single_threaded`` phases repeat them with ``rclpy.spin``'s SingleThreadedExecutor to
+    show what the executor is worth, the ``*_fifo`` phases with every process under
+    SCHED_FIFO (``chrt -f 20``), the configuration of a real-time drive.
+    """
     env = ros_bench_env()
     logs = Path(tempfile.mkdtemp(prefix="emps_bench_ros_"))
     log(f"ros: domain {env['ROS_DOMAIN_ID']}, logs in {logs}")
     out: dict = {"ros_domain_id": int(env["ROS_DOMAIN_ID"])}
-    log(f"ros: (a) rclpy ping-pong, {pingpong_s:g} s")
-    out["pingpong"] = pingpong(env, logs, duration=pingpong_s)
-    log(f"  {out['pingpong'].get('roundtrips_per_s')} round trips/s")
-    log(f"ros: (a') the same ping-pong on rclpy's EventsExecutor, {pingpong_s:g} s")
-    out["pingpong_events_executor"] = pingpong(env, logs, duration=pingpong_s, executor="events")
-    log(f"  {out['pingpong_events_executor'].get('roundtrips_per_s')} round trips/s")
+    fifo = fifo_allowed()
+    variants = [("events", "", ()), ("single_threaded", "_single_threaded", ())]
+    if fifo:
+        variants.append(("events", "_fifo", FIFO_PREFIX))
+    else:
+        for phase in ("pingpong_fifo", "lockstep_fifo", "realtime_fifo"):
+            out[phase] = {"error": f"{' '.join(FIFO_PREFIX)} is not permitted here"}
+    for executor, suffix, prefix in variants:
+        log(f"ros: (a{suffix}) rclpy ping-pong on {executor}"
+            f"{' under ' + ' '.join(prefix) if prefix else ''}, {pingpong_s:g} s")
+        out[f"pingpong{suffix}"] = pingpong(env, logs, duration=pingpong_s, executor=executor,
+                                            prefix=prefix)
+        log(f"  {out[f'pingpong{suffix}'].get('roundtrips_per_s')} round trips/s")
     reason = nodes_missing()
     if reason:
         out["lockstep"] = out["realtime"] = {"error": reason}
         return out
-    log(f"ros: (b) lockstep loop of the three nodes, {lockstep_s:g} s")
-    out["lockstep"] = node_loop(env, logs, "lockstep", 2.0, lockstep_s)
-    log(f"  {out['lockstep'].get('samples_per_s')} samples/s "
-        f"{out['lockstep'].get('error', '')}")
-    log(f"ros: (b') lockstep without /clock (plant publish_clock:=false), {lockstep_s:g} s")
-    out["lockstep_no_clock"] = node_loop(env, logs, "lockstep", 2.0, lockstep_s,
-                                         ["publish_clock:=false"], "lockstep_no_clock")
-    log(f"  {out['lockstep_no_clock'].get('samples_per_s')} samples/s")
-    log(f"ros: (b'') lockstep with the nodes on EventsExecutor (events_launcher.py), "
-        f"{lockstep_s:g} s")
-    out["lockstep_events_executor"] = node_loop(env, logs, "lockstep", 2.0, lockstep_s,
-                                                tag="lockstep_events", events=True)
-    log(f"  {out['lockstep_events_executor'].get('samples_per_s')} samples/s "
-        f"{out['lockstep_events_executor'].get('error', '')}")
-    log(f"ros: (c) realtime loop at 1 kHz, {realtime_s:g} s")
-    out["realtime"] = node_loop(env, logs, "realtime", 2.0, realtime_s)
-    log(f"  latency p50 {out['realtime'].get('latency_ms_p50')} ms, "
-        f"p99 {out['realtime'].get('latency_ms_p99')} ms {out['realtime'].get('error', '')}")
+    for executor, suffix, prefix in variants:
+        log(f"ros: (b{suffix}) lockstep loop of the three nodes on {executor}"
+            f"{' under ' + ' '.join(prefix) if prefix else ''}, {lockstep_s:g} s")
+        out[f"lockstep{suffix}"] = node_loop(env, logs, "lockstep", 2.0, lockstep_s,
+                                             tag=f"lockstep{suffix}", executor=executor,
+                                             prefix=prefix)
+        log(f"  {out[f'lockstep{suffix}'].get('samples_per_s')} samples/s "
+            f"{out[f'lockstep{suffix}'].get('error', '')}")
     short = min(realtime_s, 10.0)
-    log(f"ros: (c') realtime with the nodes on EventsExecutor, {short:g} s")
-    out["realtime_events_executor"] = node_loop(env, logs, "realtime", 2.0, short,
-                                                tag="realtime_events", events=True)
-    log(f"  latency p50 {out['realtime_events_executor'].get('latency_ms_p50')} ms "
-        f"{out['realtime_events_executor'].get('error', '')}")
+    phases = [("events", "", realtime_s, ()),
+              ("single_threaded", "_single_threaded", short, ())]
+    if fifo:
+        phases.append(("events", "_fifo", realtime_s, FIFO_PREFIX))
+    for executor, suffix, seconds, prefix in phases:
+        log(f"ros: (c{suffix}) realtime loop at 1 kHz on {executor}"
+            f"{' under ' + ' '.join(prefix) if prefix else ''}, {seconds:g} s")
+        out[f"realtime{suffix}"] = node_loop(env, logs, "realtime", 2.0, seconds,
+                                             tag=f"realtime{suffix}", executor=executor,
+                                             prefix=prefix)
+        rt = out[f"realtime{suffix}"]
+        log(f"  latency p50 {rt.get('latency_ms_p50')} ms, p99 {rt.get('latency_ms_p99')} ms "
+            f"{rt.get('error', '')}")
     return out
 
 

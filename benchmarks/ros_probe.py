@@ -8,18 +8,18 @@ Roles (first argument):
 ``ping WARMUP DURATION``
     Publishes a ``measurement`` shaped like the plant's, waits for the ``command`` with its
     stamp, publishes the next one; counts round trips over DURATION s after WARMUP s.
-``monitor WARMUP DURATION [latency] [start]``
-    Watches the closed loop of the real nodes: ``plant_state`` (samples, misses, late commands)
-    and, with ``latency``, ``measurement`` and ``command``: latency = DDS reception time of the
-    command here minus the DDS source (publication) time of the measurement with its stamp.
+``monitor WARMUP DURATION [start]``
+    Watches the closed loop of the real nodes through ``plant_state`` only (samples, misses,
+    late commands, and the plant's own latency histograms: measurement published -> command
+    arrived, on the plant's monotonic clock), so it adds no reader to the loop topics.
     With ``start`` it calls ``/plant_sim/start`` once the reference generator and the
     controller are connected (plant started with ``autostart:=false``). The window of DURATION
     s begins WARMUP s after the first ``plant_state`` that says ``running``.
 
-All loop topics use the nodes' QoS: reliable, keep last 10, volatile. A trailing ``events``
-argument runs the role on rclpy's ``EventsExecutor`` (rclpy.experimental) instead of the
-``SingleThreadedExecutor`` that ``rclpy.spin`` uses. Results are printed as one JSON line on
-stdout.
+All loop topics use the nodes' QoS: reliable, keep last 1000, volatile. Every role spins on
+rclpy's ``EventsExecutor`` (rclpy.experimental), as the nodes do by default; a trailing
+``single_threaded`` argument runs it on the ``SingleThreadedExecutor`` of ``rclpy.spin``.
+Results are printed as one JSON line on stdout.
 """
 
 from __future__ import annotations
@@ -37,7 +37,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
-LOOP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+LOOP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                       reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                        reliability=ReliabilityPolicy.RELIABLE,
@@ -143,27 +143,56 @@ class Ping(Node):
                                               if self.count > 1 else None)}
 
 
-class Monitor(Node):
-    """Observe plant_state and (optionally) the measurement -> command latency."""
+def _histogram(values: dict) -> dict:
+    bins = {}
+    for pair in values.get("latency_histogram_10us", "").split():
+        b, c = pair.split(":")
+        bins[int(b)] = int(c)
+    return bins
 
-    def __init__(self, warmup: float, duration: float, latency: bool, start: bool):
+
+def _window_latency(first: dict, last: dict) -> dict | None:
+    """Command latency between two plant_state messages: p50, p99, max in ms.
+
+    The plant's histogram is cumulative (10 us bins, the last one collects >= 10 ms), so the
+    window's is the difference; percentiles are upper bin edges, the maximum that of the
+    highest bin used (the plant's own maximum if that is the last bin and it grew).
+    """
+    before, after = _histogram(first), _histogram(last)
+    bins = {b: c - before.get(b, 0) for b, c in after.items() if c > before.get(b, 0)}
+    count = sum(bins.values())
+    if not count:
+        return None
+    top = 999
+    worst = float(last.get("latency_max", "nan")) * 1e3
+
+    def edge(b):
+        return worst if b == top else (b + 1) * 0.01
+
+    def quantile(q):
+        seen = 0
+        for b in sorted(bins):
+            seen += bins[b]
+            if seen >= q * count:
+                return edge(b)
+        return edge(max(bins))
+
+    return {"commands": count, "latency_ms_p50": quantile(0.5),
+            "latency_ms_p99": quantile(0.99), "latency_ms_max": edge(max(bins)),
+            "latency_clock": "plant_sim's monotonic clock: measurement published -> command "
+                             "arrived, 10 us bins (plant_state latency_histogram_10us)"}
+
+
+class Monitor(Node):
+    """Observe plant_state: samples, misses, late commands and the plant's latency histograms."""
+
+    def __init__(self, warmup: float, duration: float, start: bool):
         super().__init__("bench_monitor")
         self.warmup, self.duration = warmup, duration
         self.created = time.monotonic()
         self.t0 = None            # when the first plant_state saying running=true arrived
         self.states = []          # (wall time since t0, dict of plant_state values)
         self.create_subscription(DiagnosticArray, "plant_state", self._on_state, STATE_QOS)
-        self.meas_source = {}     # stamp -> DDS source timestamp (ns) of the measurement
-        self.meas_recv = {}       # stamp -> DDS reception timestamp here (ns)
-        self.latencies = []       # ms
-        self.late = 0
-        self.commands = 0
-        self.last_meas_stamp = -1
-        self.clock_issue = None
-        self.latency = latency
-        if latency:
-            self.create_subscription(JointState, "measurement", self._on_measurement, LOOP_QOS)
-            self.create_subscription(JointState, "command", self._on_command, LOOP_QOS)
         self.start_requested = None
         self._start_client = None
         if start:
@@ -173,7 +202,7 @@ class Monitor(Node):
     def _try_start(self) -> None:
         """Call the plant's ~/start once reference generator and controller are connected."""
         subscribers = self.count_subscribers(self.resolve_topic_name("measurement"))
-        ready = (subscribers >= 2 + int(self.latency)
+        ready = (subscribers >= 2
                  and self.count_publishers(self.resolve_topic_name("reference")) > 0
                  and self.count_publishers(self.resolve_topic_name("command")) > 0
                  and self._start_client.service_is_ready())
@@ -255,18 +284,9 @@ class Monitor(Node):
             for key in ("lockstep_misses", "deadline_misses", "late_commands",
                         "invalid_commands"):
                 out[key] = delta(key)
-        if self.latencies:
-            out.update({
-                "commands": self.commands,
-                "latency_ms_p50": _percentile(self.latencies, 50),
-                "latency_ms_p99": _percentile(self.latencies, 99),
-                "latency_ms_max": max(self.latencies),
-                "late_by_monitor": self.late,
-                "late_fraction_by_monitor": self.late / self.commands,
-                "latency_clock": self.clock_issue or "DDS source timestamp of the measurement "
-                                                     "to DDS reception timestamp of the command "
-                                                     "at this monitor",
-            })
+            latency = _window_latency(first, last)
+            if latency:
+                out.update(latency)
         return out
 
 
@@ -277,14 +297,14 @@ def main(argv=None) -> int:
     rclpy.init()
     node = None
     executor = None
-    if "events" in argv[1:]:
-        from rclpy.experimental import EventsExecutor
-
-        executor = EventsExecutor()
-    else:
+    if "single_threaded" in argv[1:]:
         from rclpy.executors import SingleThreadedExecutor
 
         executor = SingleThreadedExecutor()
+    else:
+        from rclpy.experimental import EventsExecutor
+
+        executor = EventsExecutor()
     try:
         if role == "pong":
             node = Pong()
@@ -299,7 +319,7 @@ def main(argv=None) -> int:
             while rclpy.ok() and not node.done:
                 executor.spin_once(timeout_sec=0.1)
         else:
-            node = Monitor(warmup, duration, "latency" in argv[3:], "start" in argv[3:])
+            node = Monitor(warmup, duration, "start" in argv[3:])
             executor.add_node(node)
             while rclpy.ok() and not node.finished():
                 executor.spin_once(timeout_sec=0.05)

@@ -18,35 +18,38 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 from common import ROOT, log  # noqa: E402
 
-# name: (goal text, check(value) -> bool | None, format)
+# name: (goal text, check(value) -> bool | None, format); the goals are issue #6's.
 GOALS = {
     "offline_steps_per_s": (">= 50000", lambda v: v >= 50_000, "{:,.0f}"),
     "speedup_vs_python_control": (">= 100x", lambda v: v >= 100, "{:.1f}x"),
     "offline_steps_per_s_single_thread_blas": ("-", None, "{:,.0f}"),
     "speedup_vs_python_control_cpu": ("-", None, "{:.1f}x"),
-    "prototype_all_fast_paths_steps_per_s": (">= 50000 (prototype, not core)",
-                                             lambda v: v >= 50_000, "{:,.0f}"),
-    "speedup_prototypes_vs_python_control": (">= 100x (prototype, not core)",
-                                             lambda v: v >= 100, "{:.1f}x"),
     "evaluation_wall_s": ("-", None, "{:.2f} s"),
     "evaluation_wall_s_single_thread_blas": ("-", None, "{:.2f} s"),
-    "pingpong_roundtrips_per_s": ("-", None, "{:,.0f}"),
-    "lockstep_samples_per_s": (">= 1000 (derived: realtime 1 kHz)", lambda v: v >= 1000,
-                               "{:,.0f}"),
-    "lockstep_to_pingpong_ratio": ("-", None, "{:.2f}"),
-    "lockstep_no_clock_samples_per_s": ("-", None, "{:,.0f}"),
-    "pingpong_events_executor_roundtrips_per_s": ("-", None, "{:,.0f}"),
-    "lockstep_events_executor_samples_per_s": ("-", None, "{:,.0f}"),
-    "realtime_latency_p50_ms": ("< 1 ms (derived: Ts)", lambda v: v < 1.0, "{:.3f} ms"),
-    "realtime_latency_p99_ms": ("< 1 ms (derived: Ts)", lambda v: v < 1.0, "{:.3f} ms"),
+    "pingpong_roundtrips_per_s": ("- (baseline, EventsExecutor)", None, "{:,.0f}"),
+    "lockstep_samples_per_s": ("-", None, "{:,.0f}"),
+    "lockstep_to_pingpong_ratio": (">= 0.8", lambda v: v >= 0.8, "{:.2f}"),
+    "pingpong_single_threaded_roundtrips_per_s": ("-", None, "{:,.0f}"),
+    "lockstep_single_threaded_samples_per_s": ("-", None, "{:,.0f}"),
+    "lockstep_single_threaded_to_pingpong_single_threaded_ratio": ("-", None, "{:.2f}"),
+    "pingpong_fifo_roundtrips_per_s": ("-", None, "{:,.0f}"),
+    "lockstep_fifo_samples_per_s": ("-", None, "{:,.0f}"),
+    "lockstep_fifo_to_best_pingpong_ratio": (">= 0.8", lambda v: v >= 0.8, "{:.2f}"),
+    "realtime_latency_p50_ms": ("-", None, "{:.3f} ms"),
+    "realtime_latency_p99_ms": ("< 1 ms", lambda v: v < 1.0, "{:.3f} ms"),
     "realtime_latency_max_ms": ("-", None, "{:.3f} ms"),
-    "realtime_late_fraction": ("<= 0.01 (derived)", lambda v: v <= 0.01, "{:.3f}"),
-    "realtime_deadline_miss_fraction": ("<= 0.01 (derived)", lambda v: v <= 0.01, "{:.3f}"),
-    "realtime_samples_per_s": (">= 990 (derived: 1 kHz)", lambda v: v >= 990, "{:,.0f}"),
-    "realtime_events_executor_latency_p50_ms": ("-", None, "{:.3f} ms"),
-    "realtime_events_executor_latency_p99_ms": ("-", None, "{:.3f} ms"),
-    "realtime_events_executor_late_fraction": ("-", None, "{:.3f}"),
-    "realtime_events_executor_samples_per_s": ("-", None, "{:,.0f}"),
+    "realtime_late_fraction": ("< 0.001", lambda v: v < 0.001, "{:.4f}"),
+    "realtime_deadline_miss_fraction": ("-", None, "{:.4f}"),
+    "realtime_samples_per_s": ("-", None, "{:,.0f}"),
+    "realtime_fifo_latency_p50_ms": ("-", None, "{:.3f} ms"),
+    "realtime_fifo_latency_p99_ms": ("< 1 ms", lambda v: v < 1.0, "{:.3f} ms"),
+    "realtime_fifo_latency_max_ms": ("-", None, "{:.3f} ms"),
+    "realtime_fifo_late_fraction": ("< 0.001", lambda v: v < 0.001, "{:.4f}"),
+    "realtime_fifo_samples_per_s": ("-", None, "{:,.0f}"),
+    "realtime_single_threaded_latency_p50_ms": ("-", None, "{:.3f} ms"),
+    "realtime_single_threaded_latency_p99_ms": ("-", None, "{:.3f} ms"),
+    "realtime_single_threaded_late_fraction": ("-", None, "{:.4f}"),
+    "realtime_single_threaded_samples_per_s": ("-", None, "{:,.0f}"),
 }
 
 
@@ -64,30 +67,26 @@ def summarise(offline: dict | None, ros: dict | None, notes: dict) -> dict:
     out["peak_rss_mb"] = None
     if offline:
         for key in ("offline_steps_per_s", "evaluation_wall_s", "speedup_vs_python_control",
-                    "speedup_vs_python_control_cpu", "speedup_prototypes_vs_python_control"):
+                    "speedup_vs_python_control_cpu"):
             out[key] = offline.get(key)
         out["offline_steps_per_s_single_thread_blas"] = _get(offline, "blas_threads", "1",
                                                              "steps_per_s")
         out["evaluation_wall_s_single_thread_blas"] = _get(offline, "blas_threads", "1",
                                                            "evaluation_wall_s")
-        out["prototype_all_fast_paths_steps_per_s"] = _get(offline, "prototypes",
-                                                           "+FastPlant (all)", "steps_per_s")
     if ros:
-        ping = _get(ros, "pingpong", "roundtrips_per_s")
-        lock = _get(ros, "lockstep", "samples_per_s")
-        out["pingpong_roundtrips_per_s"] = ping
-        out["lockstep_no_clock_samples_per_s"] = _get(ros, "lockstep_no_clock", "samples_per_s")
-        out["lockstep_cpu_us_per_sample"] = _get(ros, "lockstep", "cpu_us_per_sample")
-        out["lockstep_samples_per_s"] = lock
-        if ping and lock:
-            out["lockstep_to_pingpong_ratio"] = lock / ping
-        out["pingpong_events_executor_roundtrips_per_s"] = _get(
-            ros, "pingpong_events_executor", "roundtrips_per_s")
-        out["lockstep_events_executor_samples_per_s"] = _get(ros, "lockstep_events_executor",
-                                                             "samples_per_s")
-        for phase, prefix in (("realtime", "realtime"),
-                              ("realtime_events_executor", "realtime_events_executor")):
-            rt = ros.get(phase) or {}
+        for suffix in ("", "_single_threaded", "_fifo"):
+            ping = _get(ros, f"pingpong{suffix}", "roundtrips_per_s")
+            lock = _get(ros, f"lockstep{suffix}", "samples_per_s")
+            out[f"pingpong{suffix}_roundtrips_per_s"] = ping
+            out[f"lockstep{suffix}_samples_per_s"] = lock
+            out[f"lockstep{suffix}_cpu_us_per_sample"] = _get(ros, f"lockstep{suffix}",
+                                                              "cpu_us_per_sample")
+            if ping and lock and suffix != "_fifo":
+                ratio = "lockstep_to_pingpong_ratio" if not suffix else \
+                    "lockstep_single_threaded_to_pingpong_single_threaded_ratio"
+                out[ratio] = lock / ping
+            rt = ros.get(f"realtime{suffix}") or {}
+            prefix = f"realtime{suffix}"
             out[f"{prefix}_latency_p50_ms"] = rt.get("latency_ms_p50")
             out[f"{prefix}_latency_p99_ms"] = rt.get("latency_ms_p99")
             out[f"{prefix}_latency_max_ms"] = rt.get("latency_ms_max")
@@ -99,14 +98,20 @@ def summarise(offline: dict | None, ros: dict | None, notes: dict) -> dict:
                 out[f"{prefix}_late_fraction"] = late / received if received else 1.0
                 out[f"{prefix}_deadline_miss_fraction"] = misses / samples
                 out[f"{prefix}_samples_per_s"] = rt.get("samples_per_s")
-            out[f"{prefix}_late_fraction_by_monitor"] = rt.get("late_fraction_by_monitor")
+        # Against the best ping-pong of the run, whichever scheduling gave it: the ceiling.
+        pings = [v for v in (out.get("pingpong_roundtrips_per_s"),
+                             out.get("pingpong_fifo_roundtrips_per_s")) if v]
+        if pings and out.get("lockstep_fifo_samples_per_s"):
+            out["lockstep_fifo_to_best_pingpong_ratio"] = \
+                out["lockstep_fifo_samples_per_s"] / max(pings)
         rss = {}
         for phase in ("lockstep", "realtime"):
             for name, value in (_get(ros, phase, "peak_rss_mb") or {}).items():
                 if value is not None:
                     rss[name] = max(rss.get(name, 0.0), value)
         out["peak_rss_mb"] = rss or None
-        for phase in ("lockstep", "realtime"):
+        for phase in ("lockstep", "lockstep_single_threaded", "lockstep_fifo", "realtime",
+                      "realtime_single_threaded", "realtime_fifo"):
             if _get(ros, phase, "error"):
                 notes[phase] = ros[phase]["error"]
     out["notes"] = notes

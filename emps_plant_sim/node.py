@@ -54,8 +54,8 @@ is remapped per drive with ``-r /clock:=clock``) and QoS:
 ================  ===================================  ====================================
 topic             type                                 QoS
 ================  ===================================  ====================================
-``measurement``   sensor_msgs/JointState (out)         reliable, keep last 10, volatile
-``command``       sensor_msgs/JointState (in)          reliable, keep last 10, volatile
+``measurement``   sensor_msgs/JointState (out)         reliable, keep last 1000, volatile
+``command``       sensor_msgs/JointState (in)          reliable, keep last 1000, volatile
 ``ground_truth``  sensor_msgs/JointState (out)         reliable, keep last 1000, volatile
 ``plant_state``   diagnostic_msgs/DiagnosticArray      reliable, keep last 1, transient local
 ``/clock``        rosgraph_msgs/Clock (out)            best effort, keep last 1, volatile
@@ -64,8 +64,11 @@ topic             type                                 QoS
 Lockstep must lose nothing, hence reliable loop topics. ``/clock`` uses rclcpp's ``ClockQoS``:
 rclpy's ``TimeSource`` subscribes best effort with depth 1, which matches it (and would also
 match a reliable publisher; best effort keeps a slow sim-time subscriber from costing the
-loop anything). ``plant_state`` is latched so a late subscriber gets the current state; it is
-published every 0.5 s of wall time and at start, reset and the first miss.
+loop anything). ``ground_truth`` and ``/clock`` are volatile, so a sample nobody subscribes to
+could never be received: it is not built or sent (:func:`~emps_control.nodes.common.listened`),
+and an unobserved plant costs the loop nothing for them. ``plant_state`` is latched so a late
+subscriber gets the current state; it is published every 0.5 s of wall time and at start,
+reset and the first miss.
 
 ``measurement``: name ``[motor, carriage]``, velocity ``[tacho motor velocity rad/s, nan]``,
 position ``[nan, encoder carriage position m]``, stamp = sim time of the sample.
@@ -97,6 +100,7 @@ from emps_control.nodes.common import (
     STATE_QOS,
     Spec,
     declare_parameters,
+    listened,
     ns_of,
     reliable_qos,
     run_node,
@@ -118,6 +122,9 @@ STATE_PERIOD = 0.5      # s wall time between plant_state messages
 AUTOSTART_POLL = 0.05   # s wall time between checks whether the loop is closed
 REOFFER_PERIOD = 0.1    # s wall time between offers of the first sample until it is answered
 STEP_TIME_TOLERANCE = 1e-12  # s, as scenario.load_force_of: the step lands on its sample
+LATENCY_BIN = 1e-5      # s, resolution of the command latency histogram in plant_state ...
+LATENCY_BINS = 1000     # ... up to 10 ms; longer latencies share the last bin
+SENT_KEPT = 256         # samples whose publication time is kept for the latency of late commands
 NAN = float("nan")
 
 
@@ -200,6 +207,45 @@ PARAMETERS.update({
     "disturbance.step_time": Spec("Sim time at which the load force steps to step_force (s)",
                                   0.0, _BIG, read_only=False),
 })
+
+
+class LatencyHistogram:
+    """Command latencies since start or reset, in ``LATENCY_BIN`` bins up to ``LATENCY_TOP``.
+
+    Latency: from the publication of a measurement to the arrival here of the command that
+    answers it (monotonic wall time). Cumulative like the other counters of ``plant_state``,
+    so a tool takes the difference of two messages (a lost message loses nothing) and gets
+    exact-to-the-bin percentiles of any interval; latencies beyond ``LATENCY_TOP`` share the
+    last bin.
+    """
+
+    def __init__(self):
+        self.bins: dict[int, int] = {}
+        self.count = 0
+        self.max = 0.0
+
+    def add(self, latency: float) -> None:
+        """Count one command's latency (s)."""
+        b = min(int(latency / LATENCY_BIN), LATENCY_BINS - 1)
+        self.bins[b] = self.bins.get(b, 0) + 1
+        self.count += 1
+        if latency > self.max:
+            self.max = latency
+
+    def quantile(self, q: float) -> float:
+        """Upper edge of the bin holding quantile ``q`` (s; the maximum in the last bin)."""
+        if not self.count:
+            return NAN
+        seen = 0
+        for b in sorted(self.bins):
+            seen += self.bins[b]
+            if seen >= q * self.count:
+                return (b + 1) * LATENCY_BIN if b < LATENCY_BINS - 1 else self.max
+        return self.max
+
+    def text(self) -> str:
+        """``bin:count`` pairs, space separated (bin = latency // LATENCY_BIN)."""
+        return " ".join(f"{b}:{c}" for b, c in sorted(self.bins.items()))
 
 
 class PlantSimNode(Node):
@@ -315,6 +361,8 @@ class PlantSimNode(Node):
         return self.step_force if t >= self.step_time - STEP_TIME_TOLERANCE else 0.0
 
     def _reset_counters(self) -> None:
+        self._sent: dict[int, int] = {}    # sample stamp ns -> monotonic ns of its measurement
+        self.latency = LatencyHistogram()
         self.lockstep_misses = 0
         self.deadline_misses = 0
         self.late_commands = 0
@@ -369,17 +417,22 @@ class PlantSimNode(Node):
                              position=[NAN, meas.carriage_position],
                              velocity=[meas.motor_velocity, NAN])
             msg.header.stamp = stamp
+            sent = self._sent
+            sent[self.stamp_ns] = time.monotonic_ns()
+            if len(sent) > SENT_KEPT:
+                del sent[next(iter(sent))]
             self._pub_measurement.publish(msg)
-        if self._pub_clock is not None:
+        if self._pub_clock is not None and listened(self._pub_clock):
             self._pub_clock.publish(ClockMsg(clock=stamp))
-        t = sim.truth()
-        truth = JointState(
-            name=["motor", "screw", "carriage"],
-            position=[t.motor_angle, t.screw_angle, t.carriage_position],
-            velocity=[t.motor_velocity, t.screw_velocity, t.carriage_velocity],
-            effort=[t.motor_torque, t.friction_torque, t.load_force])
-        truth.header.stamp = stamp
-        self._pub_truth.publish(truth)
+        if listened(self._pub_truth):
+            t = sim.truth()
+            truth = JointState(
+                name=["motor", "screw", "carriage"],
+                position=[t.motor_angle, t.screw_angle, t.carriage_position],
+                velocity=[t.motor_velocity, t.screw_velocity, t.carriage_velocity],
+                effort=[t.motor_torque, t.friction_torque, t.load_force])
+            truth.header.stamp = stamp
+            self._pub_truth.publish(truth)
         return not lost
 
     def _advance(self) -> None:
@@ -388,10 +441,16 @@ class PlantSimNode(Node):
         In lockstep a lost measurement is not waited for: the plant steps on with the held
         command until a sample's measurement goes out.
         """
-        while True:
-            self.sim.step(self.u_held)
-            if self._publish_sample() or self.timing_mode != "lockstep":
-                return
+        try:
+            while True:
+                self.sim.step(self.u_held)
+                if self._publish_sample() or self.timing_mode != "lockstep":
+                    return
+        except Exception:
+            # A signal shut the context down while this sample went out: that is the
+            # requested shutdown (the executor would log it as a fatal callback error).
+            if self.context.ok():
+                raise
 
     def _try_autostart(self) -> None:
         if self.running:
@@ -492,6 +551,9 @@ class PlantSimNode(Node):
         if ns == self.u_stamp_ns:
             self.duplicate_commands += 1     # an answer re-sent for a re-offered sample
             return
+        sent = self._sent.pop(ns, None)
+        if sent is not None:
+            self.latency.add((time.monotonic_ns() - sent) * 1e-9)
         if not self.running or ns != self.stamp_ns or self._answered:
             self.late_commands += 1
             if self.late_commands == 1 or self.late_commands % 1000 == 0:
@@ -627,6 +689,11 @@ class PlantSimNode(Node):
                 _kv("u_held", self.u_held),
                 _kv("load_force", self.sim.load_force),
                 _kv("sample_rate_hz", self.rate),
+                _kv("latency_commands", self.latency.count),
+                _kv("latency_p50", self.latency.quantile(0.5)),
+                _kv("latency_p99", self.latency.quantile(0.99)),
+                _kv("latency_max", self.latency.max),
+                _kv("latency_histogram_10us", self.latency.text()),
             ])
         msg = DiagnosticArray(status=[status])
         msg.header.stamp = stamp_of(self.stamp_ns)

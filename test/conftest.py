@@ -99,10 +99,14 @@ def ros_node(rclpy_context, request):
 
 @pytest.fixture
 def spin_until(rclpy_context):
-    """Return ``spin_until(node, predicate, timeout=10.0) -> bool``: spin until it holds."""
-    from rclpy.executors import SingleThreadedExecutor
+    """Return ``spin_until(node, predicate, timeout=10.0) -> bool``: spin until it holds.
 
-    executor = SingleThreadedExecutor(context=rclpy_context)
+    On the EventsExecutor, as the nodes: a test node that records a fast lockstep loop must
+    keep up with it.
+    """
+    from rclpy.experimental import EventsExecutor
+
+    executor = EventsExecutor(context=rclpy_context)
 
     def spin(node, predicate, timeout: float = 10.0) -> bool:
         if node not in executor.get_nodes():

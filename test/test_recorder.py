@@ -360,6 +360,60 @@ def test_namespaced_recorder_follows_its_own_sim_clock(nodes, rclpy_context, spi
     assert all(1000e9 <= stamp < 2000e9 for stamp, _ in measurements)
 
 
+def _rss_anon_kib(pid: int) -> int:
+    for line in pathlib.Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("RssAnon:"):
+            return int(line.split()[1])
+    raise AssertionError(f"no RssAnon for pid {pid}")
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+def test_recorder_memory_does_not_grow_with_the_messages(nodes, ros_node, spin_until,
+                                                         tmp_path):
+    """Tens of thousands of messages after a warm-up leave the recorder's heap flat.
+
+    Regression test for issue #5: ``rclpy.spin_until_future_complete`` (Jazzy) kept a callback
+    per message taken, ~250-300 B each (+7-9 MB here). Bursts of ``burst`` messages, each
+    recorded completely before the next, so the middleware's queues peak in the warm-up already.
+    """
+    from sensor_msgs.msg import JointState
+
+    burst, warmup_bursts, measured_bursts = 5000, 2, 6
+    bag = tmp_path / "long"
+    recorder = _start_recorder(nodes, bag, topics=["measurement"], queue_depth=2 * burst)
+    pub = ros_node.create_publisher(JointState, "measurement", _reliable_qos(2 * burst))
+    assert spin_until(ros_node, lambda: pub.get_subscription_count() >= 1, 30)
+    _wait_recording(recorder, ["/measurement"])
+    msg = _joint_state(0)
+    sent = 0
+
+    def publish_burst() -> None:
+        nonlocal sent
+        for _ in range(burst):
+            sent += 1
+            msg.header.stamp.sec, msg.header.stamp.nanosec = 100 + sent, sent
+            pub.publish(msg)
+        _wait_count(recorder, sent, timeout=60)
+
+    for _ in range(warmup_bursts):
+        publish_burst()
+    time.sleep(1.5)  # a flush period: the chunk in progress is written, buffers reset
+    before = _rss_anon_kib(recorder.pid)
+    for _ in range(measured_bursts):
+        publish_burst()
+    time.sleep(1.5)
+    growth = _rss_anon_kib(recorder.pid) - before
+    per_message = growth * 1024 / (measured_bursts * burst)
+    print(f"recorder RssAnon {before} KiB {growth:+d} KiB over {measured_bursts * burst} "
+          f"messages: {per_message:+.1f} B/message")
+    assert per_message < 50, f"recorder heap grew {growth} KiB: {per_message:.0f} B/message"
+    code, _ = _stop(recorder, signal.SIGINT)
+    assert code == 0, recorder.log_text()
+    info = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert info["message_count"] == sent
+
+
 def test_bag_writer_alone_round_trips_through_rosbags(tmp_path):
     """The writer works without ROS (offline tools); rosbags reads what it wrote."""
     header = TYPESTORE.types["std_msgs/msg/Header"]

@@ -250,7 +250,10 @@ class Drive:
             nonlocal first
             if first is None and self.raw["command"]:
                 first = time.monotonic()
-            return all(len(self.raw[name]) >= n for name in self.raw)
+            # Repeats of the first sample (start-up re-offers) do not count: check the raw
+            # counts first (cheap), then the distinct stamps.
+            return (all(len(self.raw[name]) >= n for name in self.raw)
+                    and all(len(self.messages(name)) >= n for name in self.raw))
 
         assert spin_until(self.node, done, timeout), (
             f"{ {k: len(v) for k, v in self.raw.items()} } of {n} samples after "
@@ -319,17 +322,22 @@ def _get(spin_until, node, client, name: str):
 # -- tests -----------------------------------------------------------------------------------
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name, compensation, plant, param_files", [
-    ("reversal", "injected", {}, True),
-    ("disturbance", "linear", STEP_150, False),
-], ids=["reversal-injected", "disturbance-linear"])
+@pytest.mark.parametrize("name, compensation, plant, param_files, executor", [
+    ("reversal", "injected", {}, True, "events"),
+    ("disturbance", "linear", STEP_150, False, "single_threaded"),
+], ids=["reversal-injected", "disturbance-linear-single-threaded"])
 def test_lockstep_equals_offline(nodes, ros_node, spin_until, name, compensation, plant,
-                                 param_files):
-    """Every sample of the lockstep ROS loop equals scenario.run, bit for bit; metrics agree."""
+                                 param_files, executor):
+    """Every sample of the lockstep ROS loop equals scenario.run, bit for bit; metrics agree.
+
+    Whichever executor the nodes spin on.
+    """
     off = offline(name, compensation)
     n = len(off["time"])
     profile = "standstill" if name == "disturbance" else name
-    drive = Drive(nodes, ros_node, compensation=compensation, profile=profile, plant=plant,
+    spin = {"executor": executor}
+    drive = Drive(nodes, ros_node, compensation=compensation, profile=profile,
+                  plant={**plant, **spin}, controller=spin, reference=spin,
                   param_files=param_files)
     drive.wait_ready(spin_until)
     drive.start(spin_until)
@@ -560,6 +568,7 @@ def test_bad_startup_parameters_exit_with_reason(nodes):
         "plant_sim": ({"timing_mode": "sometimes"}, "timing_mode"),
         "controller": ({"compensation": "bogus"}, "choose one of"),
         "reference_generator": ({"distance": 0.001}, "too short"),
+        "recorder": ({"executor": "multi"}, "executor = 'multi'"),
     }
     procs = {name: nodes.start(name, launching.ros_args(params=params))
              for name, (params, _) in cases.items()}
@@ -584,4 +593,7 @@ def test_realtime_mode_runs_at_the_sample_rate(nodes, ros_node, spin_until):
     # Python nodes on a busy machine may not keep up with 1 kHz: report, do not judge.
     print(f"realtime: {samples} samples in ~1 s, {answered} commands received, "
           f"{state['deadline_misses']} deadline misses, {state['late_commands']} late")
+    if not answered:
+        print("no command in the window; controller log:",
+              drive.procs["controller"].log_text()[-3000:])
     assert answered > 0

@@ -10,6 +10,7 @@ from __future__ import annotations
 import atexit
 import dataclasses
 import os
+import signal
 import sys
 
 import rclpy
@@ -17,8 +18,13 @@ from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+try:  # rclpy 7.1.6 (the pinned Jazzy wheels) has it; older Jazzy releases may not
+    from rclpy.experimental import EventsExecutor
+except ImportError:  # pragma: no cover
+    EventsExecutor = None
 
 STALE_WINDOW = 0.1   # s: a stamp at most this far back (and not 0) is a stale message, not a reset
 FUTURE_WINDOW = 1.0  # s: a stamp further ahead than this is rejected ...
@@ -35,7 +41,10 @@ def reliable_qos(depth: int, transient_local: bool = False) -> QoSProfile:
 
 
 # The QoS both ends of a topic must agree on, so it is defined once.
-LOOP_QOS = reliable_qos(10)                          # measurement, reference, command
+# measurement, reference, command. Reliable; 1000 deep so that an observer of the loop (the
+# recorder, a test, rqt) that lags by up to 1 s of a 1 kHz run loses nothing (a reliable
+# keep-last writer drops its oldest sample, acknowledged or not, when the history is full).
+LOOP_QOS = reliable_qos(1000)
 STATE_QOS = reliable_qos(1, transient_local=True)    # latched state (plant_state, profile_state)
 
 
@@ -47,6 +56,15 @@ def stamp_of(ns: int) -> Time:
 def ns_of(stamp) -> int:
     """Return the nanoseconds of a ``builtin_interfaces/Time`` (or ``Duration``)."""
     return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def listened(publisher) -> bool:
+    """Whether a volatile per-sample topic has a subscriber.
+
+    If not, building and sending the message is skipped (nobody could ever receive it), which
+    keeps unobserved diagnostics off the loop's CPU budget.
+    """
+    return publisher.get_subscription_count() > 0
 
 
 def kv(key: str, value) -> KeyValue:
@@ -127,14 +145,59 @@ def declare_parameters(node, defaults: dict, specs: dict, fallback: Spec) -> Non
         node.declare_parameter(name, default, descriptor)
 
 
+EXECUTORS = ("events", "single_threaded")
+
+
+def declare_executor_parameter(node) -> str:
+    """Declare the read-only ``executor`` parameter and return its value.
+
+    ``events`` (default) is rclpy's EventsExecutor: it dispatches from a C++ event queue
+    instead of rebuilding a wait set over every entity of the node (its parameter services
+    included) at each wake-up, which halves the CPU a loop message costs here (see the
+    README's Performance section). ``single_threaded`` is ``rclpy.spin``'s executor, for an
+    rclpy without ``rclpy.experimental.EventsExecutor``.
+    """
+    descriptor = ParameterDescriptor(
+        description="rclpy executor that spins this node: events | single_threaded",
+        read_only=True, additional_constraints=" | ".join(EXECUTORS))
+    name = node.declare_parameter("executor", EXECUTORS[0], descriptor).value
+    if name not in EXECUTORS:
+        raise ValueError(f"executor = {name!r}: must be one of {', '.join(EXECUTORS)}")
+    if name == "events" and EventsExecutor is None:
+        node.get_logger().warning("this rclpy has no EventsExecutor: using single_threaded")
+        name = "single_threaded"
+    return name
+
+
+def make_executor(name: str):
+    """Return the executor called ``name`` (see :func:`declare_executor_parameter`)."""
+    return EventsExecutor() if name == "events" else SingleThreadedExecutor()
+
+
 def _spin(node) -> int:
-    rclpy.spin(node)
+    try:
+        executor = make_executor(declare_executor_parameter(node))
+    except ValueError as exc:
+        node.get_logger().error(f"cannot start: {exc}")
+        return 1
+    executor.add_node(node)
+    try:
+        # spin_once in a loop: EventsExecutor.spin() of rclpy 7.1 delivers no callbacks.
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
+    finally:
+        executor.remove_node(node)
+        executor.shutdown()
     return 0
 
 
 def _destroy(node, code: int) -> int:
     node.destroy_node()
     return code
+
+
+def _ignore(signum, frame) -> None:
+    """Do nothing: the Python-level SIGINT handler of a command-line node (see run_node)."""
 
 
 def run_node(node_class, node_name: str, startup_errors: tuple, args=None, *, spin=_spin,
@@ -149,6 +212,12 @@ def run_node(node_class, node_name: str, startup_errors: tuple, args=None, *, sp
     invalid") is the requested shutdown, not an error. With ``fast_exit`` a command-line run
     (``args`` None) ends through :func:`exit_now`.
     """
+    if args is None:
+        # rclpy's own SIGINT handler shuts the context down, which ends the spin loop, and
+        # then calls the Python handler found at init: let that one do nothing. Python's
+        # default would raise KeyboardInterrupt in whatever callback runs at that moment, and
+        # the EventsExecutor logs an exception escaping a callback as a fatal error.
+        signal.signal(signal.SIGINT, _ignore)
     rclpy.init(args=args)
     node = None
     code = 0

@@ -3,7 +3,8 @@
 A thin adapter over :class:`emps_control.controller.Controller`, built exactly as
 ``scenario.Setup.build_controller`` builds it (design model from ``design_model_file`` or
 ``config/plant.yaml``). For every sample it pairs the ``measurement`` and the ``reference`` with
-the same stamp (whichever arrives second triggers the step), calls ``Controller.step`` with the
+the same stamp (whichever arrives second triggers the step; the reference generator publishes
+one sample ahead, so normally the measurement does), calls ``Controller.step`` with the
 tacho motor velocity, the encoder carriage position and the reference of exactly that stamp
 (jerk rebuilt as ``(a1 - a0) / Ts`` from the two reference points, as
 :attr:`ReferenceSample.jerk` is defined), and publishes ``command`` (name ``[motor]``, effort
@@ -13,13 +14,16 @@ Samples are processed in stamp order; a pair older than the last step is dropped
 a repeated measurement of the sample just stepped (the plant re-offering its first sample) is
 answered with the same command again, without stepping twice. A
 measurement stamp that goes back (plant ``~/reset``) resets the observer and the friction
-model's filter (adapted ``M_S+-`` kept), so the next run starts like a fresh offline run.
+model's filter (adapted ``M_S+-`` kept), so the next run starts like a fresh offline run; a
+reference stamp that does not go forward starts the generator's new run, and the pending
+references of the old one are dropped.
 
 Topics and QoS: ``measurement``, ``reference`` (in) and ``command`` (out) reliable, keep last
-10, volatile (lockstep must lose nothing); ``controller_state`` (diagnostic_msgs/
-DiagnosticArray, one status per sample; KeyValues x_ed, m_frs, ms_pos, ms_neg, position_error,
-u_servo, compensation = the chosen strategy, structure = the basic strategy active this
-sample, enable, adapt, ...; floats as ``repr``) reliable, keep last 100, volatile.
+1000, volatile (lockstep must lose nothing); ``controller_state`` (diagnostic_msgs/
+DiagnosticArray, one status per sample while it has a subscriber; KeyValues x_ed, m_frs,
+ms_pos, ms_neg, position_error, u_servo, compensation = the chosen strategy, structure = the
+basic strategy active this sample, enable, adapt, ...; floats as ``repr``) reliable, keep last
+1000, volatile.
 
 Parameters (``controller`` section of ``config/controller.yaml``, defaults read from it):
 ``compensation`` switches bumplessly from the next sample (``Controller.set_compensation``);
@@ -67,6 +71,7 @@ from emps_control.nodes.common import (
     Spec,
     StampGuard,
     declare_parameters,
+    listened,
     ns_of,
     reliable_qos,
     run_node,
@@ -78,7 +83,7 @@ from emps_plant_sim.params import PlantParamError, load_plant_params
 
 NODE_NAME = "controller"
 CONFIG = "controller"
-TRACE_QOS = reliable_qos(100)    # controller_state: one status per sample
+TRACE_QOS = reliable_qos(1000)   # controller_state: one status per sample, as LOOP_QOS
 SAFE_OUTPUT = ControllerOutput(0.0, 0.0, 0.0, 0.0, 0.0, "safe_stop")
 MAX_PENDING = 100   # unpaired measurements / references kept (older ones are dropped)
 NODE_DEFAULTS = {
@@ -197,7 +202,7 @@ class ControllerNode(Node):
         self._refs: dict = {}     # stamp ns -> ReferenceSample
         self._last_meas_ns: int | None = None
         self._last_step_ns: int | None = None
-        self._resync_ns: int | None = None
+        self._last_ref_ns: int | None = None
         self._last_command: JointState | None = None
         self.samples = 0
         self.dropped = 0
@@ -361,12 +366,15 @@ class ControllerNode(Node):
 
     def _on_reference(self, msg: JointTrajectory) -> None:
         ns = ns_of(msg.header.stamp)
-        if self._resync_ns is not None:
-            if ns != self._resync_ns:
-                return      # published for the plant's run before its reset
-            self._resync_ns = None
         if self._last_step_ns is not None and ns <= self._last_step_ns:
             return          # a repeated reference of a sample already stepped
+        if self._last_ref_ns is not None and ns <= self._last_ref_ns:
+            # The generator publishes in stamp order, one sample ahead: a stamp not after the
+            # last one starts a new run (plant reset) or repeats a sample, so what is pending
+            # from here on belongs to the old run.
+            for old in [s for s in self._refs if s >= ns]:
+                del self._refs[old]
+        self._last_ref_ns = ns
         ref = self._parse_reference(msg)
         if ref is None:
             ref = self._substitute_reference(ns)
@@ -440,12 +448,8 @@ class ControllerNode(Node):
         keep = bool(self._limits["resync.keep_adapted"])
         self.controller.reset(keep_adapted=keep)
         self._meas.clear()
-        ref = self._refs.get(ns)
-        self._refs.clear()
-        if ref is None:
-            self._resync_ns = ns      # drop references of the old run until this one's arrives
-        else:
-            self._refs[ns] = ref
+        # The references pending stay: the new run's are already here or on their way, and
+        # those of the old run go when the first of the new run arrives (see _on_reference).
         self._last_step_ns = None
         self._last_command = None
         self._last_ref = None
@@ -526,6 +530,8 @@ class ControllerNode(Node):
                 "valid measurement returns", throttle_duration_sec=1.0)
 
     def _publish_state(self, stamp, out) -> None:
+        if not listened(self._pub_state):
+            return
         fm = self.friction_model
         status = DiagnosticStatus(
             level=DiagnosticStatus.OK, name=self.get_fully_qualified_name(),

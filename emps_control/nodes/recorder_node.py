@@ -36,7 +36,7 @@ from emps_control.bag import (
     default_bag_path,
     message_definition,
 )
-from emps_control.nodes.common import run_node
+from emps_control.nodes.common import declare_executor_parameter, make_executor, run_node
 
 NODE_NAME = "recorder"
 DEFAULT_TOPICS = [
@@ -82,6 +82,10 @@ class RecorderNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__(NODE_NAME, **kwargs)
+        try:   # before the bag folder is created: a bad value leaves nothing behind
+            self.executor_name = declare_executor_parameter(self)
+        except ValueError as exc:
+            raise RecorderError(str(exc)) from None
         self._declare_parameters()
         param = self.get_parameter
         self.topics = [t for t in param("topics").value if t]
@@ -290,7 +294,24 @@ class RecorderNode(Node):
 
 
 def _spin(node: RecorderNode) -> int:
-    rclpy.spin_until_future_complete(node, node.done)
+    """Take messages until ``node.done`` (stop service, error); memory stays flat.
+
+    Not ``rclpy.spin_until_future_complete``: Jazzy's rclpy (7.1.x) adds a fresh wake-up lambda
+    to the future on every ``spin_once_until_future_complete``, i.e. once per message taken,
+    and keeps it until the future completes (ros2/rclpy#1371; upstream PRs #1374, #1702):
+    ~250 B per recorded message, 690 MB in a 10-minute realtime soak. Here one done callback,
+    registered once, wakes the executor.
+    """
+    executor = make_executor(node.executor_name)
+    executor.add_node(node)
+    node.done.add_done_callback(lambda _: executor.wake())
+    try:
+        while node.context.ok() and not node.done.done():
+            # With a timeout: EventsExecutor.spin_once() without one never returns (rclpy 7.1).
+            executor.spin_once(timeout_sec=0.1)
+    finally:
+        executor.remove_node(node)
+        executor.shutdown(timeout_sec=0)
     return node.exit_code
 
 

@@ -1,11 +1,16 @@
 """``reference_generator`` node: the carriage reference for exactly the plant's sample k.
 
-A thin adapter over :func:`emps_control.reference.build_profile`. It needs no clock: for each
-``measurement`` (stamp ``t_k = k * Ts``) it publishes ``reference`` with the same stamp, so the
-controller pairs them by stamp and uses the reference of exactly ``t_k``, in lockstep and in
-realtime, with or without ``use_sim_time``. The profile time is ``(k - k_start) * Ts`` with the
-sample index k from the stamp: computed the same way as ``scenario.run`` computes ``k * Ts``,
-so a profile started at sample 0 is bit-identical to the offline run.
+A thin adapter over :func:`emps_control.reference.build_profile`. It needs no clock: it follows
+the plant's time through the ``measurement`` stamps (``t_k = k * Ts``) and publishes one sample
+ahead: on the measurement of sample k it publishes the ``reference`` of sample k + 1 (stamped
+``t_{k+1}``), so that the controller already holds it when the plant's next measurement
+arrives and the loop's critical path is plant -> controller -> plant. At the start of a run
+(the first measurement, or a plant reset) it publishes sample k too, and after a lost
+measurement it fills in the samples it skipped. The controller pairs reference and
+measurement by stamp, in lockstep and in realtime, with or without ``use_sim_time``. The
+profile time is ``(k - k_start) * Ts`` with the sample index k from the stamp: computed the
+same way as ``scenario.run`` computes ``k * Ts``, so a profile started at sample 0 is
+bit-identical to the offline run.
 
 ``reference`` (trajectory_msgs/JointTrajectory): joint ``carriage``, two points, positions (m),
 velocities (m/s), accelerations (m/s^2): ``time_from_start`` 0 with the profile at ``t_k`` and
@@ -13,12 +18,13 @@ velocities (m/s), accelerations (m/s^2): ``time_from_start`` 0 with the profile 
 ``(a1 - a0) / Ts``, exactly :attr:`ReferenceSample.jerk` (the mean jerk over the coming sample).
 
 Before the profile is started the generator publishes the hold position (at rest); after it
-ends, the end position. ``~/start`` (std_srvs/Trigger) starts it at the next sample, parameter
+ends, the end position. ``~/start`` (std_srvs/Trigger) starts it at the next sample not yet
+published (two samples after the measurement being answered), parameter
 ``autostart`` at the first measurement (and again after a plant reset, seen as the measurement
 stamp going back). State changes (idle, running, done) are logged and published on
 ``profile_state`` (diagnostic_msgs/DiagnosticArray, reliable, keep last 1, transient local).
-``reference`` is reliable, keep last 10, volatile, like the other loop topics. A repeated
-measurement stamp (the plant re-offering its first sample) is answered with the same message.
+``reference`` is reliable, keep last 1000, volatile, like the other loop topics. A repeated
+measurement stamp (the plant re-offering its first sample) is answered with the same messages.
 
 Parameters: the ``reference_generator`` section of ``config/reference.yaml`` (defaults read from
 that file), plus ``autostart``. A change is validated by building the profile (the reason is
@@ -98,7 +104,7 @@ def _point(sample: ReferenceSample, offset: float, after_ns: int) -> JointTrajec
 
 
 class ReferenceNode(Node):
-    """Answer each measurement stamp with the reference of that sample."""
+    """Publish the reference of each sample one sample ahead of the plant's measurements."""
 
     def __init__(self, **kwargs):
         super().__init__(NODE_NAME, **kwargs)
@@ -118,11 +124,12 @@ class ReferenceNode(Node):
         self.state = IDLE
         self._start_requested = False
         self._k_start: int | None = None
-        self._last_k: int | None = None
+        self._last_k: int | None = None      # sample of the last measurement answered
+        self._next_k: int | None = None      # first sample not yet published (None: new run)
         self._offset = 0.0       # profile positions are relative to where the last one ended
         self.hold = self.profile.start_position
         self._off_grid_warned = False
-        self._last_msg: JointTrajectory | None = None
+        self._last_msgs: list[JointTrajectory] = []
         self.rejected_stamps = 0
         self._stamp_guard = StampGuard()
 
@@ -206,17 +213,29 @@ class ReferenceNode(Node):
         if self._last_k is not None and k <= self._last_k:
             if k == self._last_k:
                 # A re-offered sample (the plant's start-up handshake): the same answer again.
-                if self._last_msg is not None:
-                    self._pub_reference.publish(self._last_msg)
+                for out in self._last_msgs:
+                    self._pub_reference.publish(out)
                 return
             self.get_logger().info(f"measurement time went back from sample {self._last_k} to "
                                    f"{k}: plant reset, reference back to rest at its start")
             self.state, self._k_start, self._offset = IDLE, None, 0.0
             self.hold = self.profile.start_position
+            self._next_k = None
             self._publish_state(k)
-        first = self._last_k is None or k < self._last_k
         self._last_k = k
-        if self.state != RUNNING and (self._start_requested or (self.autostart and first)):
+        # One sample ahead: sample k+1 goes out now, so that the controller has it before the
+        # plant's next measurement and the loop's critical path is plant -> controller -> plant.
+        # Sample k itself only at the start of a run, or after a lost measurement.
+        first = k if self._next_k is None else max(self._next_k, k)
+        self._last_msgs = [self._reference(j) for j in range(first, k + 2)]
+        for out in self._last_msgs:
+            self._pub_reference.publish(out)
+        self._next_k = k + 2
+
+    def _reference(self, k: int) -> JointTrajectory:
+        """Return the reference message of sample k; start and end the profile on the way."""
+        if self.state != RUNNING and (self._start_requested
+                                      or (self.autostart and self._next_k is None)):
             self._begin(k)
         if self.state == RUNNING:
             tau = (k - self._k_start) * self.sample_period
@@ -235,9 +254,8 @@ class ReferenceNode(Node):
             offset = 0.0
         out = JointTrajectory(joint_names=["carriage"],
                               points=[_point(s0, offset, 0), _point(s1, offset, self.period_ns)])
-        out.header.stamp = msg.header.stamp
-        self._pub_reference.publish(out)
-        self._last_msg = out
+        out.header.stamp = stamp_of(k * self.period_ns)
+        return out
 
     # -- services and state -----------------------------------------------------------------
 
