@@ -16,9 +16,10 @@ Roles (first argument):
     controller are connected (plant started with ``autostart:=false``). The window of DURATION
     s begins WARMUP s after the first ``plant_state`` that says ``running``.
 
-All loop topics use the nodes' QoS: reliable, keep last 1000, volatile. Every role spins on
-rclpy's ``EventsExecutor`` (rclpy.experimental), as the nodes do by default; a trailing
-``single_threaded`` argument runs it on the ``SingleThreadedExecutor`` of ``rclpy.spin``.
+All loop topics use the nodes' QoS: reliable, volatile, writers keep last 1000, readers 10.
+Every role spins on rclpy's ``EventsExecutor`` (rclpy.experimental), as the nodes do by
+default; a trailing ``single_threaded`` argument runs it on the ``SingleThreadedExecutor`` of
+``rclpy.spin``.
 Results are printed as one JSON line on stdout.
 """
 
@@ -39,6 +40,9 @@ from std_srvs.srv import Trigger
 
 LOOP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                       reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+LOOP_READ_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                           reliability=ReliabilityPolicy.RELIABLE,
+                           durability=DurabilityPolicy.VOLATILE)
 STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                        reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -72,7 +76,8 @@ class Pong(Node):
     def __init__(self):
         super().__init__("bench_pong")
         self._pub = self.create_publisher(JointState, "command", LOOP_QOS)
-        self.create_subscription(JointState, "measurement", self._on_measurement, LOOP_QOS)
+        self.create_subscription(JointState, "measurement", self._on_measurement,
+                                 LOOP_READ_QOS)
 
     def _on_measurement(self, msg: JointState) -> None:
         command = JointState(name=["motor"], effort=[msg.velocity[0]])
@@ -86,7 +91,7 @@ class Ping(Node):
     def __init__(self, warmup: float, duration: float):
         super().__init__("bench_ping")
         self._pub = self.create_publisher(JointState, "measurement", LOOP_QOS)
-        self.create_subscription(JointState, "command", self._on_command, LOOP_QOS)
+        self.create_subscription(JointState, "command", self._on_command, LOOP_READ_QOS)
         self.warmup, self.duration = warmup, duration
         self.k = 0
         self.sent_at = 0.0

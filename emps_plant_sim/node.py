@@ -55,13 +55,15 @@ is remapped per drive with ``-r /clock:=clock``) and QoS:
 topic             type                                 QoS
 ================  ===================================  ====================================
 ``measurement``   sensor_msgs/JointState (out)         reliable, keep last 1000, volatile
-``command``       sensor_msgs/JointState (in)          reliable, keep last 1000, volatile
+``command``       sensor_msgs/JointState (in)          reliable, keep last 10, volatile
 ``ground_truth``  sensor_msgs/JointState (out)         reliable, keep last 1000, volatile
 ``plant_state``   diagnostic_msgs/DiagnosticArray      reliable, keep last 1, transient local
 ``/clock``        rosgraph_msgs/Clock (out)            best effort, keep last 1, volatile
 ================  ===================================  ====================================
 
-Lockstep must lose nothing, hence reliable loop topics. ``/clock`` uses rclcpp's ``ClockQoS``:
+Lockstep must lose nothing, hence reliable loop topics; their writers keep 1000 samples (an
+observer that lags loses nothing), the loop's readers 10 (a lagging node drops stale samples;
+see ``LOOP_QOS`` in ``nodes/common.py``). ``/clock`` uses rclcpp's ``ClockQoS``:
 rclpy's ``TimeSource`` subscribes best effort with depth 1, which matches it (and would also
 match a reliable publisher; best effort keeps a slow sim-time subscriber from costing the
 loop anything). ``ground_truth`` and ``/clock`` are volatile, so a sample nobody subscribes to
@@ -96,12 +98,14 @@ from std_srvs.srv import Trigger
 from emps_control.config import load_config
 from emps_control.nodes.common import (
     LOOP_QOS,
+    LOOP_READ_QOS,
     PARAMETER_ERRORS,
     STATE_QOS,
     Spec,
     declare_parameters,
     listened,
     ns_of,
+    quiet_on_shutdown,
     reliable_qos,
     run_node,
     stamp_of,
@@ -289,7 +293,7 @@ class PlantSimNode(Node):
         self._pub_clock = (self.create_publisher(ClockMsg, "/clock", CLOCK_QOS)
                            if get("publish_clock").value else None)
         self._sub_command = self.create_subscription(JointState, "command", self._on_command,
-                                                     LOOP_QOS)
+                                                     LOOP_READ_QOS)
         self.create_service(Trigger, "~/start", self._on_start)
         self.create_service(Trigger, "~/reset", self._on_reset)
         self.add_on_set_parameters_callback(self._on_set_parameters)
@@ -441,16 +445,10 @@ class PlantSimNode(Node):
         In lockstep a lost measurement is not waited for: the plant steps on with the held
         command until a sample's measurement goes out.
         """
-        try:
-            while True:
-                self.sim.step(self.u_held)
-                if self._publish_sample() or self.timing_mode != "lockstep":
-                    return
-        except Exception:
-            # A signal shut the context down while this sample went out: that is the
-            # requested shutdown (the executor would log it as a fatal callback error).
-            if self.context.ok():
-                raise
+        while True:
+            self.sim.step(self.u_held)
+            if self._publish_sample() or self.timing_mode != "lockstep":
+                return
 
     def _try_autostart(self) -> None:
         if self.running:
@@ -543,6 +541,7 @@ class PlantSimNode(Node):
                                    "control resumed")
         self.watchdog = "ok"
 
+    @quiet_on_shutdown
     def _on_command(self, msg: JointState) -> None:
         ns = ns_of(msg.header.stamp)
         u = self._command_value(msg)
@@ -579,6 +578,7 @@ class PlantSimNode(Node):
                 self._arm_watchdog(self._watchdog_period())
             self._advance()
 
+    @quiet_on_shutdown
     def _on_timeout(self) -> None:
         if not self.running or self.timing_mode != "lockstep":
             return
@@ -608,6 +608,7 @@ class PlantSimNode(Node):
             self._publish_state()
         self._advance()
 
+    @quiet_on_shutdown
     def _on_tick(self) -> None:
         if not self._answered:
             self.deadline_misses += 1
@@ -653,6 +654,7 @@ class PlantSimNode(Node):
 
     # -- state ------------------------------------------------------------------------------
 
+    @quiet_on_shutdown
     def _on_state_timer(self) -> None:
         now, samples = time.monotonic(), self.sim.samples
         mark_time, mark_samples = self._rate_mark

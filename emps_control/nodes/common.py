@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import atexit
 import dataclasses
+import functools
 import os
 import signal
 import sys
@@ -41,10 +42,13 @@ def reliable_qos(depth: int, transient_local: bool = False) -> QoSProfile:
 
 
 # The QoS both ends of a topic must agree on, so it is defined once.
-# measurement, reference, command. Reliable; 1000 deep so that an observer of the loop (the
-# recorder, a test, rqt) that lags by up to 1 s of a 1 kHz run loses nothing (a reliable
-# keep-last writer drops its oldest sample, acknowledged or not, when the history is full).
+# measurement, reference, command: reliable. The writers keep 1000 samples so that an observer
+# of the loop (the recorder, a test, rqt) lagging by up to 1 s of a 1 kHz run loses nothing (a
+# reliable keep-last writer drops its oldest sample, acknowledged or not, when its history is
+# full). The loop's own readers keep 10: a controller that fell behind drops stale samples
+# instead of working through a second of queued ones (depth is no part of QoS matching).
 LOOP_QOS = reliable_qos(1000)
+LOOP_READ_QOS = reliable_qos(10)
 STATE_QOS = reliable_qos(1, transient_local=True)    # latched state (plant_state, profile_state)
 
 
@@ -56,6 +60,24 @@ def stamp_of(ns: int) -> Time:
 def ns_of(stamp) -> int:
     """Return the nanoseconds of a ``builtin_interfaces/Time`` (or ``Duration``)."""
     return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def quiet_on_shutdown(callback):
+    """Wrap a node's callback so that shutting down while it runs is not an error.
+
+    An error raised because a signal shut the context down during the callback (e.g.
+    "publisher's context is invalid") is the requested shutdown; the EventsExecutor would log
+    it as a fatal callback error. Any other error propagates.
+    """
+    @functools.wraps(callback)
+    def wrapper(self, *args):
+        try:
+            return callback(self, *args)
+        except Exception:
+            if self.context.ok():
+                raise
+            return None
+    return wrapper
 
 
 def listened(publisher) -> bool:

@@ -18,12 +18,12 @@ model's filter (adapted ``M_S+-`` kept), so the next run starts like a fresh off
 reference stamp that does not go forward starts the generator's new run, and the pending
 references of the old one are dropped.
 
-Topics and QoS: ``measurement``, ``reference`` (in) and ``command`` (out) reliable, keep last
-1000, volatile (lockstep must lose nothing); ``controller_state`` (diagnostic_msgs/
-DiagnosticArray, one status per sample while it has a subscriber; KeyValues x_ed, m_frs,
-ms_pos, ms_neg, position_error, u_servo, compensation = the chosen strategy, structure = the
-basic strategy active this sample, enable, adapt, ...; floats as ``repr``) reliable, keep last
-1000, volatile.
+Topics and QoS: ``measurement``, ``reference`` (in, keep last 10) and ``command`` (out, keep
+last 1000) reliable, volatile (lockstep must lose nothing); ``controller_state``
+(diagnostic_msgs/DiagnosticArray, one status per sample while it has a subscriber; KeyValues
+x_ed, m_frs, ms_pos, ms_neg, position_error, u_servo, compensation = the chosen strategy,
+structure = the basic strategy active this sample, enable, adapt, ...; floats as ``repr``)
+reliable, keep last 1000, volatile.
 
 Parameters (``controller`` section of ``config/controller.yaml``, defaults read from it):
 ``compensation`` switches bumplessly from the next sample (``Controller.set_compensation``);
@@ -67,12 +67,14 @@ from emps_control.design import DesignError, DesignSettings, design
 from emps_control.friction_model import FrictionModelError, FrictionModelParams
 from emps_control.nodes.common import (
     LOOP_QOS,
+    LOOP_READ_QOS,
     PARAMETER_ERRORS,
     Spec,
     StampGuard,
     declare_parameters,
     listened,
     ns_of,
+    quiet_on_shutdown,
     reliable_qos,
     run_node,
 )
@@ -222,8 +224,8 @@ class ControllerNode(Node):
 
         self._pub_command = self.create_publisher(JointState, "command", LOOP_QOS)
         self._pub_state = self.create_publisher(DiagnosticArray, "controller_state", TRACE_QOS)
-        self.create_subscription(JointState, "measurement", self._on_measurement, LOOP_QOS)
-        self.create_subscription(JointTrajectory, "reference", self._on_reference, LOOP_QOS)
+        self.create_subscription(JointState, "measurement", self._on_measurement, LOOP_READ_QOS)
+        self.create_subscription(JointTrajectory, "reference", self._on_reference, LOOP_READ_QOS)
         self.create_service(SetBool, "~/set_enable", self._on_set_enable)
         self.create_service(SetBool, "~/set_adapt", self._on_set_adapt)
         self.create_service(Trigger, "~/reset_friction_model", self._on_reset_friction_model)
@@ -304,6 +306,7 @@ class ControllerNode(Node):
 
     # -- loop -------------------------------------------------------------------------------
 
+    @quiet_on_shutdown
     def _on_measurement(self, msg: JointState) -> None:
         ns = ns_of(msg.header.stamp)
         verdict = self._check_stamp(ns)
@@ -364,6 +367,7 @@ class ControllerNode(Node):
         self.get_logger().warning(f"rejected {reason} ({self.rejected[what]} {what} so far)",
                                   throttle_duration_sec=1.0)
 
+    @quiet_on_shutdown
     def _on_reference(self, msg: JointTrajectory) -> None:
         ns = ns_of(msg.header.stamp)
         if self._last_step_ns is not None and ns <= self._last_step_ns:

@@ -23,8 +23,9 @@ published (two samples after the measurement being answered), parameter
 ``autostart`` at the first measurement (and again after a plant reset, seen as the measurement
 stamp going back). State changes (idle, running, done) are logged and published on
 ``profile_state`` (diagnostic_msgs/DiagnosticArray, reliable, keep last 1, transient local).
-``reference`` is reliable, keep last 1000, volatile, like the other loop topics. A repeated
-measurement stamp (the plant re-offering its first sample) is answered with the same messages.
+``reference`` is reliable and volatile like the other loop topics (the writer keeps 1000
+samples). A repeated measurement stamp (the plant re-offering its first sample) is answered
+with the same messages.
 
 Parameters: the ``reference_generator`` section of ``config/reference.yaml`` (defaults read from
 that file), plus ``autostart``. A change is validated by building the profile (the reason is
@@ -48,12 +49,14 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from emps_control.config import load_config
 from emps_control.nodes.common import (
     LOOP_QOS,
+    LOOP_READ_QOS,
     PARAMETER_ERRORS,
     STATE_QOS,
     Spec,
     StampGuard,
     declare_parameters,
     ns_of,
+    quiet_on_shutdown,
     run_node,
     stamp_of,
 )
@@ -135,7 +138,7 @@ class ReferenceNode(Node):
 
         self._pub_reference = self.create_publisher(JointTrajectory, "reference", LOOP_QOS)
         self._pub_state = self.create_publisher(DiagnosticArray, "profile_state", STATE_QOS)
-        self.create_subscription(JointState, "measurement", self._on_measurement, LOOP_QOS)
+        self.create_subscription(JointState, "measurement", self._on_measurement, LOOP_READ_QOS)
         self.create_service(Trigger, "~/start", self._on_start)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self._publish_state(None)
@@ -195,6 +198,7 @@ class ReferenceNode(Node):
         last = None if self._last_k is None else self._last_k * self.period_ns
         return self._stamp_guard.problem(ns, last)
 
+    @quiet_on_shutdown
     def _on_measurement(self, msg: JointState) -> None:
         ns = ns_of(msg.header.stamp)
         problem = self._stamp_problem(ns)
