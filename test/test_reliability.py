@@ -78,8 +78,12 @@ def test_saturation_does_not_wind_up_the_disturbance_estimate(setup):
 
     The observer is told the saturated signal, so x_ed stays at the true disturbance (it does
     not integrate the unrealisable part of the command) and after the release the error
-    returns to the encoder resolution without a runaway.
+    returns to the encoder resolution without a runaway. The same scenario with the observer
+    told the unclamped command (the controller's clamp removed, the plant still clips at
+    +-10 V) winds up, so the scenario tells the two apart.
     """
+    import dataclasses
+
     profile = setup.profile("disturbance")
     i = setup.plant.gear_ratio
     force = 1.6 * setup.plant.amp_gain * setup.plant.saturation / i   # 1.6 x the motor torque
@@ -87,7 +91,14 @@ def test_saturation_does_not_wind_up_the_disturbance_estimate(setup):
     def load(t):
         return force if 0.05 - 1e-12 <= t < 0.15 - 1e-12 else 0.0
 
-    data = scenario.run(setup.plant, setup.build_controller("linear"), profile, load)
+    def run(clamped: bool) -> dict:
+        controller = setup.build_controller("linear")
+        if not clamped:
+            controller.set_design(dataclasses.replace(controller.design,
+                                                      saturation=math.inf))
+        return scenario.run(setup.plant, controller, profile, load)
+
+    data, windup = run(True), run(False)
     t, u, x_ed = data["time"], data["u_servo"], data["x_ed"]
     true = data["friction_torque"] + data["load_force"] * i
     assert np.max(np.abs(u)) <= 10.0
@@ -95,14 +106,31 @@ def test_saturation_does_not_wind_up_the_disturbance_estimate(setup):
     assert np.mean(np.abs(u[block]) >= 10.0 - 1e-9) > 0.8       # it really saturates
     assert np.max(x_ed) <= 1.02 * np.max(true[block])            # no windup beyond the truth
     assert abs(x_ed[block][-1] - true[block][-1]) < 0.05 * np.max(true[block])
+    # Once the estimate has followed the load step (20 ms, ~5 time constants of the ~38 Hz
+    # disturbance mode: e^-5 < 1 % of the step left) it stays on the truth while saturated.
+    tau = 1.0 / (2 * math.pi * setup.build_controller("linear").design
+                 .disturbance_bandwidth_hz())
+    settled = (t >= 0.05 + 20e-3) & (t < 0.15)
+    assert 20e-3 > 4.5 * tau
+    tracking = np.max(np.abs(x_ed - true)[settled])
+    windup_tracking = np.max(np.abs(windup["x_ed"] - true)[settled])
     after = t >= 0.15
     excursion = np.max(np.abs(data["error"][block]))
     overshoot = max(0.0, -np.min(data["error"][after]) * np.sign(data["error"][block][-1]))
     print(f"saturated block: excursion {excursion * 1e3:.2f} mm, overshoot after release "
           f"{overshoot * 1e3:.2f} mm, x_ed max {np.max(x_ed):.4f} vs true "
-          f"{np.max(true[block]):.4f} N m")
+          f"{np.max(true[block]):.4f} N m, |x_ed - true| after 20 ms <= {tracking:.4f} N m "
+          f"({tracking / np.max(true[block]):.2%}); observer told the unclamped command: "
+          f"|x_ed - true| up to {windup_tracking:.3g} N m, final error "
+          f"{windup['error'][-1] * 1e3:.2f} mm")
+    assert tracking < 0.02 * np.max(true[block])
     assert overshoot < 0.5 * excursion
     assert abs(data["error"][-1]) <= 2 * setup.plant.encoder_resolution
+    # The windup case fails that by orders of magnitude: the estimate runs away (it takes
+    # the part of the command the amplifier cannot deliver for a disturbance) and the
+    # carriage does not come back.
+    assert windup_tracking > 10 * np.max(true[block])
+    assert abs(windup["error"][-1]) > 1e-3
 
 
 def test_controller_core_resync_and_hold(setup):
@@ -436,6 +464,206 @@ def test_lockstep_miss_holds_the_command_then_the_watchdog_zeroes_it(nodes, ros_
     assert spin_until(ros_node, lambda: state.get("watchdog_tripped") == "false"
                       and float(state.get("u_held", 0.0)) == 2.0, 10.0), state
     assert int(state["watchdog_trips"]) == 1
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+def test_killed_controller_trips_the_watchdog_and_a_new_one_resyncs(nodes, ros_node,
+                                                                    spin_until):
+    """Issue #5 with the real controller: SIGKILL it, the watchdog trips, a new one takes over.
+
+    Realtime plant (the watchdog runs on wall time; default ``command_timeout``), reference
+    generator and controller as processes. The drive rests at the hold position (profile not
+    started), where the controller's command is exactly 0 V however late it comes: with the
+    commands a sample or more late (realtime on a loaded 2-core machine) the loop cannot hold
+    a moving or noisy carriage steadily, so at rest is where a jump at the hand-over would
+    show, in the commands, the motor torque and the carriage position.
+
+    On a busy machine the plant may trip now and then while the controller lives (a command
+    more than ``command_timeout`` late); the crash must hit the plant in control, so the kill
+    is checked against the plant's log and repeated with a fresh controller if it was not.
+    """
+    import re
+
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.parameter_client import AsyncParameterClient
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import JointState
+    from std_srvs.srv import Trigger
+
+    deep = QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE)
+    latched = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    raw: dict[str, list] = {"command": [], "ground_truth": [], "controller_state": []}
+    subs = [ros_node.create_subscription(JointState, name, raw[name].append, deep, raw=True)
+            for name in ("command", "ground_truth")]
+    history: list = []       # every plant_state: (sample index, values)
+    ros_node.create_subscription(
+        DiagnosticArray, "plant_state",
+        lambda m: history.append((_ns(m.header.stamp) // TS_NS, _values(m))), latched)
+    start = ros_node.create_client(Trigger, "plant_sim/start")
+    plant = nodes.start("plant_sim", launching.ros_args(params={
+        "timing_mode": "realtime", "autostart": False}), name="plant_sim")
+    generator = nodes.start("reference_generator", launching.ros_args(
+        params={"autostart": False}), name="reference_generator")
+
+    def new_controller(name: str):
+        return nodes.start("controller", launching.ros_args(
+            params={"compensation": "injected"}), name=name)
+
+    controller = new_controller("controller")
+    for proc in (plant, generator, controller):
+        assert proc.wait_for_log(r"\]: ready", READY), nodes.logs()
+
+    def connected() -> bool:
+        return (ros_node.count_subscribers("measurement") >= 2
+                and ros_node.count_subscribers("reference") >= 1
+                and ros_node.count_subscribers("command") >= 2
+                and all(sub.get_publisher_count() >= 1 for sub in subs)
+                and start.service_is_ready())
+
+    assert spin_until(ros_node, connected, 30.0), nodes.logs()
+    for name in ("plant_sim", "reference_generator", "controller"):   # each has seen us
+        future = AsyncParameterClient(ros_node, name).get_parameters(["use_sim_time"])
+        assert spin_until(ros_node, future.done, 10.0), name
+    assert _call(spin_until, ros_node, start, Trigger.Request()).success
+
+    def truth() -> dict:
+        """Sample index -> (motor torque N m, carriage position m), of what arrived."""
+        out = {}
+        for data in raw["ground_truth"]:
+            m = deserialize_message(data, JointState)
+            out[_ns(m.header.stamp) // TS_NS] = (m.effort[0], m.position[2])
+        return out
+
+    def commands() -> dict:
+        """Sample index -> u_servo of the commands that arrived."""
+        return {_ns(m.header.stamp) // TS_NS: m.effort[0]
+                for m in (deserialize_message(d, JointState) for d in raw["command"])}
+
+    watchdog_log = re.compile(r"\[(\d+\.\d+)\] \[plant_sim\]: (?:command watchdog at sample "
+                              r"(\d+)|command for the current sample (\d+) again)")
+
+    def events() -> list:
+        """(system time s, 'trip' | 'resume', sample) of the plant's watchdog log lines."""
+        return [(float(t), "trip" if trip else "resume", int(trip or resume))
+                for t, trip, resume in watchdog_log.findall(plant.log_text())]
+
+    def in_control() -> bool:
+        """Return whether the plant's watchdog is not tripped (by its log)."""
+        log = events()
+        return not log or log[-1][1] == "resume"
+
+    def trip(count: int) -> tuple | None:
+        """(sample, values) of the plant_state that reported trip number ``count``."""
+        return next(((k, v) for k, v in history if int(v["watchdog_trips"]) == count), None)
+
+    # 1. The loop runs: samples grow, the controller's commands arrive, the watchdog is ok;
+    # 2. the controller crashes (nothing sent on the way out) while the plant is in control.
+    for attempt in range(3):
+        arrived = len(raw["command"])
+        assert spin_until(ros_node, lambda: len(raw["command"]) >= arrived + 300
+                          and len(history) >= 2 and int(history[-1][1]["samples"])
+                          > int(history[-2][1]["samples"]) > 0 and in_control(), 30.0), \
+            (history[-1:], nodes.logs())
+        state = history[-1][1]
+        killed = time.time()
+        assert controller.kill() == -signal.SIGKILL
+        # The plant reports a trip at once; its log is complete once a plant_state 300
+        # samples later has come.
+        assert spin_until(ros_node, lambda: history[-1][1]["watchdog_tripped"] == "true",
+                          5.0), history[-1]
+        k_seen = history[-1][0]
+        assert spin_until(ros_node, lambda: history[-1][0] > k_seen + 300, 5.0), history[-1]
+        before = [e for e in events() if e[0] < killed]
+        if not before or before[-1][1] == "resume":
+            break
+        print(f"attempt {attempt}: the plant was tripped (sample {before[-1][2]}) when the "
+              "controller was killed; again with a new controller")
+        controller = new_controller(f"controller_{attempt}")
+        assert controller.wait_for_log(r"\]: ready", READY), controller.log_text()
+    else:
+        pytest.fail(f"the plant was never in control when a controller was killed:\n"
+                    f"{nodes.logs()}")
+    assert state["running"] == "true" and state["timing_mode"] == "realtime", state
+    timeout = float(state["command_timeout"])
+    trips = sum(1 for e in before if e[1] == "trip")
+    assert trip(trips + 1) is not None, history[-1]
+    k_crash, crash = trip(trips + 1)
+    delay = float(crash["watchdog_trip_delay"])
+    assert crash["watchdog_tripped"] == "true" and float(crash["u_held"]) == 0.0, crash
+    # It stays tripped (commands still queued may resume it for a moment).
+    state = history[-1][1]
+    assert state["watchdog_tripped"] == "true" and float(state["u_held"]) == 0.0, state
+    k_trip, _ = trip(int(state["watchdog_trips"]))
+    old = commands()
+    assert max(old) <= k_crash, (max(old), k_crash)    # a dead controller answers nothing
+    u_old = np.array([old[k] for k in sorted(old)])
+    normal_u, normal_du = np.max(np.abs(u_old)), np.max(np.abs(np.diff(u_old)))
+    late = [f"{k}: {float(v['watchdog_trip_delay']) * 1e3:.2f}"
+            for k, v in (trip(c) for c in range(trips + 2, int(state["watchdog_trips"]) + 1))]
+    print(f"\nnormal operation: {len(old)} commands received, {trips} trip(s) while alive, "
+          f"{state['late_commands']} late (latency p50 "
+          f"{float(state.get('latency_p50', 'nan')) * 1e3:.1f} ms); max |u| {normal_u:.3g} V, "
+          f"max |du| {normal_du:.3g} V\ncrash trip at sample {k_crash} (last command "
+          f"received answered {max(old)}): watchdog_trip_delay {delay * 1e3:.2f} ms, "
+          f"command_timeout {timeout * 1e3:g} ms; trips after it (sample: ms) {late}")
+    # It cannot trip before command_timeout. It checks once per sample, so it trips within
+    # Ts after that if its timer is on time. Allow the tick 4 ms late: the plant may wait
+    # for the callback it is in (0.3-0.9 ms of CPU each) and, on two cores shared with the
+    # other node processes and the test, for two or so other tasks' scheduler slices (1.5 ms
+    # each on 2 CPUs). A plant stalled longer than that fails here (see the report).
+    assert timeout < delay < timeout + 0.001 + 0.004, (delay, timeout)
+
+    # 3. A new controller process joins the running plant and resumes control.
+    ros_node.create_subscription(DiagnosticArray, "controller_state",
+                                 raw["controller_state"].append, deep, raw=True)
+    new = new_controller("controller_new")
+    assert new.wait_for_log(r"\]: ready", READY), new.log_text()
+
+    def resumed() -> int | None:
+        later = [k for _, kind, k in events() if kind == "resume" and k > k_trip]
+        return later[0] if later else None
+
+    assert spin_until(ros_node, lambda: resumed() is not None, 30.0), nodes.logs()
+    k_resume = resumed()
+    assert spin_until(ros_node, lambda: any(k > k_resume and v["watchdog_tripped"] == "false"
+                                            for k, v in history), 10.0), history[-1]
+    assert spin_until(ros_node, lambda: len(raw["command"]) >= len(old) + 300
+                      and len(raw["ground_truth"]) > k_resume + 300, 20.0), nodes.logs()
+    fresh = {k: u for k, u in commands().items() if k > k_crash}
+    u_new = np.array([0.0] + [fresh[k] for k in sorted(fresh)][:300])  # 0 V while tripped
+    states = [_values(deserialize_message(d, DiagnosticArray))
+              for d in raw["controller_state"]]
+    assert states, new.log_text()
+    gt = truth()
+    window = [k for k in range(k_crash - 200, k_resume + 300) if k in gt]
+    tau = np.array([gt[k][0] for k in window])
+    x = np.array([gt[k][1] for k in window])
+    print(f"new controller: plant resumed at sample {k_resume} ({k_resume - k_trip} after the "
+          f"last trip), first command received answered {min(fresh)}; first controller_state "
+          f"received: samples {states[0]['samples']}, resyncs {states[0]['resyncs']}; first "
+          f"{len(u_new) - 1} commands: max |u| {np.max(np.abs(u_new)):.3g} V, max |du| "
+          f"{np.max(np.abs(np.diff(u_new))):.3g} V; {len(window)} of the "
+          f"{k_resume + 500 - k_crash} samples {k_crash - 200}..{k_resume + 299}: max |motor "
+          f"torque| {np.max(np.abs(tau)):.3g} N m, carriage position spread "
+          f"{np.ptp(x) * 1e6:.3f} um")
+    # It started from the measurement: joining a running plant (stamp not 0) is a resync.
+    assert int(states[0]["resyncs"]) >= 1 and states[0]["resets"] == "0", states[0]
+    assert all(s["safe_stop"] == "false" for s in states), states[-1]
+    # No jump: its commands stay within what the controller commanded in normal operation
+    # (1 uV of numerical slack) ...
+    assert np.max(np.abs(u_new)) <= normal_u + 1e-6
+    assert np.max(np.abs(np.diff(u_new))) <= normal_du + 1e-6
+    # ... and so does what the plant applied: zero torque through the crash, the trip and
+    # the hand-over (the current loop's lag keeps any applied command visible for samples),
+    # and the carriage stays within one encoder count.
+    for k in (*range(k_crash, k_crash + 6), *range(k_resume, k_resume + 20)):
+        assert k in gt, f"ground_truth of sample {k} did not arrive"
+    assert np.max(np.abs(tau)) < 1e-9, tau
+    assert np.ptp(x) <= 1.25e-6
+    assert plant.running and new.running, nodes.logs()
 
 
 @pytest.mark.ros
