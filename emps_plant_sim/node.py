@@ -128,6 +128,9 @@ REOFFER_PERIOD = 0.1    # s wall time between offers of the first sample until i
 STEP_TIME_TOLERANCE = 1e-12  # s, as scenario.load_force_of: the step lands on its sample
 LATENCY_BIN = 1e-5      # s, resolution of the command latency histogram in plant_state ...
 LATENCY_BINS = 1000     # ... up to 10 ms; longer latencies share the last bin
+# In lockstep the plant steps on through lost samples within one command callback: at 1.0 it
+# would never return to the executor, and near it the runs of lost samples get long.
+MAX_DROP_FRACTION = 0.9
 SENT_KEPT = 256         # samples whose publication time is kept for the latency of late commands
 NAN = float("nan")
 
@@ -200,7 +203,7 @@ PARAMETERS.update({
     "fault.drop_measurement_fraction": Spec(
         "Fault injection: fraction of samples whose measurement is not published (seeded; "
         "the plant steps on with the held command, in lockstep without waiting) (-)",
-        0.0, 1.0, read_only=False),
+        0.0, MAX_DROP_FRACTION, read_only=False),
     "fault.seed": Spec("Seed of the lost-measurement pattern, as scenario.measurement_drops "
                        "(-)", 0, 2**31 - 1),
     "autostart": Spec("Start stepping once the loop is closed (a controller is connected); "
@@ -214,13 +217,13 @@ PARAMETERS.update({
 
 
 class LatencyHistogram:
-    """Command latencies since start or reset, in ``LATENCY_BIN`` bins up to ``LATENCY_TOP``.
+    """Command latencies since start or reset, in ``LATENCY_BIN`` bins (``LATENCY_BINS`` of them).
 
     Latency: from the publication of a measurement to the arrival here of the command that
     answers it (monotonic wall time). Cumulative like the other counters of ``plant_state``,
     so a tool takes the difference of two messages (a lost message loses nothing) and gets
-    exact-to-the-bin percentiles of any interval; latencies beyond ``LATENCY_TOP`` share the
-    last bin.
+    exact-to-the-bin percentiles of any interval; latencies beyond the last bin's lower edge
+    (10 ms) share it.
     """
 
     def __init__(self):
@@ -332,8 +335,9 @@ class PlantSimNode(Node):
                 return f"{name} = {value!r}: must be finite"
             if name == "command_timeout" and value <= 0:
                 return f"{name} = {value!r}: must be > 0 (s of wall time)"
-            if name == "fault.drop_measurement_fraction" and not 0.0 <= value <= 1.0:
-                return f"{name} = {value!r}: must be in [0, 1]"
+            if name == "fault.drop_measurement_fraction" \
+                    and not 0.0 <= value <= MAX_DROP_FRACTION:
+                return f"{name} = {value!r}: must be in [0, {MAX_DROP_FRACTION:g}]"
             if name == "disturbance.step_time" and value < 0:
                 return f"{name} = {value!r}: must be >= 0 (s of sim time)"
             if name == "lockstep_timeout" and value <= 0:

@@ -719,6 +719,7 @@ def test_bad_parameters_and_senseless_service_calls_are_refused(nodes, ros_node,
                                 ("autostart", 1)],
         "plant_sim": [("lockstep_timeout", 0.0), ("command_timeout", -1.0),
                       ("fault.drop_measurement_fraction", 1.5),
+                      ("fault.drop_measurement_fraction", 1.0),   # would never return
                       ("disturbance.step_force", "big"), ("lockstep_timeout", math.nan)],
     }
     for name, changes in cases.items():

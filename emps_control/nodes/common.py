@@ -8,6 +8,7 @@ starts and ends (exit codes, fast exit from the command line).
 from __future__ import annotations
 
 import atexit
+import contextlib
 import dataclasses
 import functools
 import os
@@ -182,7 +183,10 @@ def declare_executor_parameter(node) -> str:
     descriptor = ParameterDescriptor(
         description="rclpy executor that spins this node: events | single_threaded",
         read_only=True, additional_constraints=" | ".join(EXECUTORS))
-    name = node.declare_parameter("executor", EXECUTORS[0], descriptor).value
+    try:
+        name = node.declare_parameter("executor", EXECUTORS[0], descriptor).value
+    except PARAMETER_ERRORS as exc:
+        raise ValueError(f"executor: {exc}") from None
     if name not in EXECUTORS:
         raise ValueError(f"executor = {name!r}: must be one of {', '.join(EXECUTORS)}")
     if name == "events" and EventsExecutor is None:
@@ -205,8 +209,9 @@ def _spin(node) -> int:
     executor.add_node(node)
     try:
         # spin_once in a loop: EventsExecutor.spin() of rclpy 7.1 delivers no callbacks.
-        while rclpy.ok():
-            executor.spin_once(timeout_sec=0.1)
+        with spinning():
+            while rclpy.ok():
+                executor.spin_once(timeout_sec=0.1)
     finally:
         executor.remove_node(node)
         executor.shutdown()
@@ -218,8 +223,31 @@ def _destroy(node, code: int) -> int:
     return code
 
 
-def _ignore(signum, frame) -> None:
-    """Do nothing: the Python-level SIGINT handler of a command-line node (see run_node)."""
+_spinning = False    # inside a spin loop (see _on_sigint)
+
+
+@contextlib.contextmanager
+def spinning():
+    """Mark the spin loop: a SIGINT in it ends the loop through the shut-down context."""
+    global _spinning
+    _spinning = True
+    try:
+        yield
+    finally:
+        _spinning = False
+
+
+def _on_sigint(signum, frame) -> None:
+    """Handle SIGINT at the Python level in a command-line node.
+
+    rclpy's own handler (installed by ``rclpy.init``) shuts the context down, which ends the
+    spin loop, and then calls this one. While spinning it does nothing: a KeyboardInterrupt
+    would be raised in whatever callback runs at that moment, and the EventsExecutor logs an
+    exception escaping a callback as a fatal error. Before and after the loop (start-up,
+    teardown) it is Python's default, KeyboardInterrupt.
+    """
+    if not _spinning:
+        raise KeyboardInterrupt
 
 
 def run_node(node_class, node_name: str, startup_errors: tuple, args=None, *, spin=_spin,
@@ -235,15 +263,11 @@ def run_node(node_class, node_name: str, startup_errors: tuple, args=None, *, sp
     (``args`` None) ends through :func:`exit_now`.
     """
     if args is None:
-        # rclpy's own SIGINT handler shuts the context down, which ends the spin loop, and
-        # then calls the Python handler found at init: let that one do nothing. Python's
-        # default would raise KeyboardInterrupt in whatever callback runs at that moment, and
-        # the EventsExecutor logs an exception escaping a callback as a fatal error.
-        signal.signal(signal.SIGINT, _ignore)
-    rclpy.init(args=args)
+        signal.signal(signal.SIGINT, _on_sigint)
     node = None
     code = 0
     try:
+        rclpy.init(args=args)
         node = node_class()
         code = spin(node)
     except startup_errors as exc:

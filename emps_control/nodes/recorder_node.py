@@ -36,7 +36,12 @@ from emps_control.bag import (
     default_bag_path,
     message_definition,
 )
-from emps_control.nodes.common import declare_executor_parameter, make_executor, run_node
+from emps_control.nodes.common import (
+    declare_executor_parameter,
+    make_executor,
+    run_node,
+    spinning,
+)
 
 NODE_NAME = "recorder"
 DEFAULT_TOPICS = [
@@ -306,9 +311,11 @@ def _spin(node: RecorderNode) -> int:
     executor.add_node(node)
     node.done.add_done_callback(lambda _: executor.wake())
     try:
-        while node.context.ok() and not node.done.done():
-            # With a timeout: EventsExecutor.spin_once() without one never returns (rclpy 7.1).
-            executor.spin_once(timeout_sec=0.1)
+        with spinning():
+            while node.context.ok() and not node.done.done():
+                # With a timeout: EventsExecutor.spin_once() without one never returns
+                # (rclpy 7.1).
+                executor.spin_once(timeout_sec=0.1)
     finally:
         executor.remove_node(node)
         executor.shutdown(timeout_sec=0)

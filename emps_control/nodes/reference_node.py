@@ -3,14 +3,14 @@
 A thin adapter over :func:`emps_control.reference.build_profile`. It needs no clock: it follows
 the plant's time through the ``measurement`` stamps (``t_k = k * Ts``) and publishes one sample
 ahead: on the measurement of sample k it publishes the ``reference`` of sample k + 1 (stamped
-``t_{k+1}``), so that the controller already holds it when the plant's next measurement
-arrives and the loop's critical path is plant -> controller -> plant. At the start of a run
-(the first measurement, or a plant reset) it publishes sample k too, and after a lost
-measurement it fills in the samples it skipped. The controller pairs reference and
-measurement by stamp, in lockstep and in realtime, with or without ``use_sim_time``. The
-profile time is ``(k - k_start) * Ts`` with the sample index k from the stamp: computed the
-same way as ``scenario.run`` computes ``k * Ts``, so a profile started at sample 0 is
-bit-identical to the offline run.
+``t_{k+1}``), so that the controller already holds it when the plant's next measurement arrives
+and the loop's critical path is plant -> controller -> plant. At the start of a run (the first
+measurement, or a plant reset) it publishes sample k too, and after a lost measurement of sample
+k-1 also sample k, which the lost one would have announced. The controller pairs reference and
+measurement by stamp, in lockstep and in realtime, with or without ``use_sim_time``. The profile
+time is ``(k - k_start) * Ts`` with the sample index k from the stamp: computed the same way as
+``scenario.run`` computes ``k * Ts``, so a profile started at sample 0 is bit-identical to the
+offline run.
 
 ``reference`` (trajectory_msgs/JointTrajectory): joint ``carriage``, two points, positions (m),
 velocities (m/s), accelerations (m/s^2): ``time_from_start`` 0 with the profile at ``t_k`` and
