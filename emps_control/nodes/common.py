@@ -200,21 +200,35 @@ def make_executor(name: str):
     return EventsExecutor() if name == "events" else SingleThreadedExecutor()
 
 
-def _spin(node) -> int:
-    try:
-        executor = make_executor(declare_executor_parameter(node))
-    except ValueError as exc:
-        node.get_logger().error(f"cannot start: {exc}")
-        return 1
+def spin_until_shutdown(node, executor_name: str, done=None) -> None:
+    """Spin ``node`` on the executor ``executor_name`` until shutdown or ``done`` completes.
+
+    ``spin_once`` with a timeout in a loop: in rclpy 7.1 ``EventsExecutor.spin()`` delivers no
+    callbacks and ``spin_once()`` without a timeout never returns. ``done`` (a Future) wakes
+    the executor when it completes; not ``spin_until_future_complete``, which adds a wake-up
+    callback to the future on every pass and keeps it until the future completes
+    (ros2/rclpy#1371: one per message taken).
+    """
+    executor = make_executor(executor_name)
     executor.add_node(node)
+    if done is not None:
+        done.add_done_callback(lambda _: executor.wake())
     try:
-        # spin_once in a loop: EventsExecutor.spin() of rclpy 7.1 delivers no callbacks.
         with spinning():
-            while rclpy.ok():
+            while node.context.ok() and not (done is not None and done.done()):
                 executor.spin_once(timeout_sec=0.1)
     finally:
         executor.remove_node(node)
         executor.shutdown()
+
+
+def _spin(node) -> int:
+    try:
+        name = declare_executor_parameter(node)
+    except ValueError as exc:
+        node.get_logger().error(f"cannot start: {exc}")
+        return 1
+    spin_until_shutdown(node, name)
     return 0
 
 

@@ -38,9 +38,8 @@ from emps_control.bag import (
 )
 from emps_control.nodes.common import (
     declare_executor_parameter,
-    make_executor,
     run_node,
-    spinning,
+    spin_until_shutdown,
 )
 
 NODE_NAME = "recorder"
@@ -299,26 +298,8 @@ class RecorderNode(Node):
 
 
 def _spin(node: RecorderNode) -> int:
-    """Take messages until ``node.done`` (stop service, error); memory stays flat.
-
-    Not ``rclpy.spin_until_future_complete``: Jazzy's rclpy (7.1.x) adds a fresh wake-up lambda
-    to the future on every ``spin_once_until_future_complete``, i.e. once per message taken,
-    and keeps it until the future completes (ros2/rclpy#1371; upstream PRs #1374, #1702):
-    ~250 B per recorded message, 690 MB in a 10-minute realtime soak. Here one done callback,
-    registered once, wakes the executor.
-    """
-    executor = make_executor(node.executor_name)
-    executor.add_node(node)
-    node.done.add_done_callback(lambda _: executor.wake())
-    try:
-        with spinning():
-            while node.context.ok() and not node.done.done():
-                # With a timeout: EventsExecutor.spin_once() without one never returns
-                # (rclpy 7.1).
-                executor.spin_once(timeout_sec=0.1)
-    finally:
-        executor.remove_node(node)
-        executor.shutdown(timeout_sec=0)
+    """Take messages until ``node.done`` (stop service, error) or shutdown."""
+    spin_until_shutdown(node, node.executor_name, node.done)
     return node.exit_code
 
 
