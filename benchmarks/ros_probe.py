@@ -148,42 +148,25 @@ class Ping(Node):
                                               if self.count > 1 else None)}
 
 
-def _histogram(values: dict) -> dict:
-    bins = {}
-    for pair in values.get("latency_histogram_10us", "").split():
-        b, c = pair.split(":")
-        bins[int(b)] = int(c)
-    return bins
-
-
 def _window_latency(first: dict, last: dict) -> dict | None:
     """Command latency between two plant_state messages: p50, p99, max in ms.
 
-    The plant's histogram is cumulative (10 us bins, the last one collects >= 10 ms), so the
-    window's is the difference; percentiles are upper bin edges, the maximum that of the
-    highest bin used (the plant's own maximum if that is the last bin and it grew).
+    The plant's histogram is cumulative, so the window's is the difference; percentiles are
+    upper bin edges, the maximum that of the highest bin used (the plant's own maximum if
+    that is the last bin, which collects >= 10 ms).
     """
-    before, after = _histogram(first), _histogram(last)
-    bins = {b: c - before.get(b, 0) for b, c in after.items() if c > before.get(b, 0)}
-    count = sum(bins.values())
-    if not count:
+    from emps_plant_sim.node import LatencyHistogram
+
+    def histogram(values: dict) -> LatencyHistogram:
+        return LatencyHistogram.parse(values.get("latency_histogram_10us", ""),
+                                      float(values.get("latency_max", "nan")))
+
+    window = histogram(last).since(histogram(first))
+    if not window.count:
         return None
-    top = 999
-    worst = float(last.get("latency_max", "nan")) * 1e3
-
-    def edge(b):
-        return worst if b == top else (b + 1) * 0.01
-
-    def quantile(q):
-        seen = 0
-        for b in sorted(bins):
-            seen += bins[b]
-            if seen >= q * count:
-                return edge(b)
-        return edge(max(bins))
-
-    return {"commands": count, "latency_ms_p50": quantile(0.5),
-            "latency_ms_p99": quantile(0.99), "latency_ms_max": edge(max(bins)),
+    return {"commands": window.count, "latency_ms_p50": window.quantile(0.5) * 1e3,
+            "latency_ms_p99": window.quantile(0.99) * 1e3,
+            "latency_ms_max": window.quantile(1.0) * 1e3,
             "latency_clock": "plant_sim's monotonic clock: measurement published -> command "
                              "arrived, 10 us bins (plant_state latency_histogram_10us)"}
 

@@ -254,6 +254,26 @@ class LatencyHistogram:
         """``bin:count`` pairs, space separated (bin = latency // LATENCY_BIN)."""
         return " ".join(f"{b}:{c}" for b, c in sorted(self.bins.items()))
 
+    @classmethod
+    def parse(cls, text: str, maximum: float = 0.0) -> LatencyHistogram:
+        """Return the histogram of a :meth:`text` and its maximum (s), as in ``plant_state``."""
+        histogram = cls()
+        for pair in text.split():
+            b, c = pair.split(":")
+            histogram.bins[int(b)] = int(c)
+        histogram.count = sum(histogram.bins.values())
+        histogram.max = maximum
+        return histogram
+
+    def since(self, earlier: LatencyHistogram) -> LatencyHistogram:
+        """Return the latencies counted after ``earlier``, an older state of this histogram."""
+        window = LatencyHistogram()
+        window.bins = {b: c - earlier.bins.get(b, 0) for b, c in self.bins.items()
+                       if c > earlier.bins.get(b, 0)}
+        window.count = sum(window.bins.values())
+        window.max = self.max
+        return window
+
 
 class PlantSimNode(Node):
     """Publish the plant's samples and step it with the commands that answer them."""
