@@ -16,6 +16,8 @@ import sys
 import tempfile
 import time
 
+import numpy as np
+
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
@@ -52,15 +54,10 @@ def file_size(path: pathlib.Path) -> int:
 
 def slope_kib_per_min(samples: list[tuple[float, int]]) -> float:
     """Return the least-squares slope of (t s, KiB) samples in KiB/min (0 if too few)."""
-    if len(samples) < 2:
+    times = [t for t, _ in samples]
+    if len(set(times)) < 2:
         return 0.0
-    n = len(samples)
-    mt = sum(t for t, _ in samples) / n
-    mv = sum(v for _, v in samples) / n
-    var = sum((t - mt) ** 2 for t, _ in samples)
-    if var == 0:
-        return 0.0
-    return 60.0 * sum((t - mt) * (v - mv) for t, v in samples) / var
+    return 60.0 * float(np.polyfit(times, [v for _, v in samples], 1)[0])
 
 
 def main(argv=None) -> int:
