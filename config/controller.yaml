@@ -30,3 +30,14 @@ controller:
       adaptation_time_constant: 0.005  # s, lag filter that averages x_ed during deceleration
       enable: true                  # friction model input `enable`
       adapt: false                  # friction model input `adapt`
+    # -- the node: input validation and resynchronisation (the offline tools ignore these) --
+    limits:                         # a message beyond these is rejected and counted
+      travel: 0.5                   # m, |reference position|
+      measured_position: 1.0        # m, |measured carriage position|
+      max_motor_velocity: 1000.0    # rad/s, |measured motor velocity|
+      max_velocity: 2.0             # m/s, |reference velocity|
+      max_acceleration: 100.0       # m/s^2, |reference acceleration|
+      max_prediction_samples: 20    # missing/invalid samples bridged by prediction-only
+                                    # observer steps; more in a row give 0 V until resync
+    resync:
+      keep_adapted: true            # keep the adapted M_S+- over a plant reset or restart

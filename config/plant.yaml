@@ -42,3 +42,20 @@ plant_sim:
       offset: 0.0                 # V, constant tacho offset voltage
     encoder:
       resolution: 1.25e-6         # m per count at the carriage [paper]
+    # -- the node: timing, watchdog, start, injected load and faults (not physics: the
+    #    offline tools read the drive's parameters above and ignore these) --
+    timing_mode: lockstep         # lockstep: step when the published sample's command arrives;
+                                  # realtime: step on a wall-clock timer at sample_period
+    lockstep_timeout: 1.0         # s of wall time to wait for a command in lockstep; then the
+                                  # last command is held and a miss counted
+    command_timeout: 0.005        # s without a valid command, then the watchdog commands 0 V
+                                  # (zero torque): wall time in realtime, missed samples' sim
+                                  # time in lockstep
+    autostart: true               # start stepping once a controller is connected; false: ~/start
+    publish_clock: true           # publish the sim time on /clock (remap /clock per drive)
+    disturbance:                  # load force on the carriage, for the disturbance-step test
+      step_force: 0.0             # N, F_l from step_time on; > 0 pushes towards negative x
+      step_time: 0.0              # s of sim time
+    fault:                        # fault injection, for the reliability tests
+      drop_measurement_fraction: 0.0  # fraction of samples whose measurement is not published
+      seed: 0                     # seed of that pattern

@@ -19,3 +19,5 @@ reference_generator:
     dwell_after: 0.4            # s, rest after the motion; its last 300 ms give the residual
     sample_period: 0.001        # s, control period; published jerk is the mean over one period
     standstill_duration: 0.5    # s, length of the standstill profile (disturbance-step test)
+    autostart: true             # start the profile at the first measurement (and again after
+                                # a plant reset); false: wait for ~/start

@@ -107,6 +107,7 @@ from emps_control.nodes.common import (
     ns_of,
     quiet_on_shutdown,
     reliable_qos,
+    require_parameters,
     run_node,
     stamp_of,
 )
@@ -176,17 +177,6 @@ PARAMETERS = {
                             _BIG),
     "tacho.offset": Spec("Constant tacho offset (V)", -_BIG, _BIG),
     "encoder.resolution": Spec("Encoder resolution at the carriage (m/count)", 0.0, _BIG),
-}
-NODE_DEFAULTS = {
-    "timing_mode": "lockstep",
-    "lockstep_timeout": 1.0,
-    "command_timeout": 0.005,
-    "fault.drop_measurement_fraction": 0.0,
-    "fault.seed": 0,
-    "autostart": True,
-    "publish_clock": True,
-    "disturbance.step_force": 0.0,
-    "disturbance.step_time": 0.0,
 }
 PARAMETERS.update({
     "timing_mode": Spec("lockstep: step when the command of the published sample arrives; "
@@ -340,8 +330,8 @@ class PlantSimNode(Node):
     # -- parameters -------------------------------------------------------------------------
 
     def _declare_parameters(self) -> None:
-        defaults = dict(NODE_DEFAULTS)
-        defaults.update(load_config(CONFIG, NODE_NAME))
+        defaults = load_config(CONFIG, NODE_NAME)
+        require_parameters(defaults, PARAMETERS, CONFIG, NODE_NAME, PlantNodeError)
         declare_parameters(self, defaults, PARAMETERS, Spec(f"see config/{CONFIG}.yaml"))
 
     @staticmethod

@@ -38,9 +38,8 @@ def _console_scripts() -> set[str]:
 
 def _node_module_params(executable: str) -> set[str]:
     """Parameters a node declares: its config section plus the names its module declares."""
-    names = set()
-    if executable in NODE_CONFIG:
-        names |= set(load_params(CONFIG / f"{NODE_CONFIG[executable]}.yaml", executable))
+    names = set(load_params(CONFIG / f"{NODE_CONFIG.get(executable, executable)}.yaml",
+                            executable))
     module = {"plant_sim": "emps_plant_sim/node.py",
               "reference_generator": "emps_control/nodes/reference_node.py",
               "controller": "emps_control/nodes/controller_node.py",
@@ -54,11 +53,6 @@ def _node_module_params(executable: str) -> set[str]:
             name = func.attr if isinstance(func, ast.Attribute) else getattr(func, "id", "")
             if name in ("declare", "declare_parameter"):
                 names.add(node.args[0].value)
-        # NODE_DEFAULTS = {"name": default, ...}
-        if isinstance(node, ast.Assign) and any(isinstance(t, ast.Name) and t.id == "NODE_DEFAULTS"
-                                                for t in node.targets) \
-                and isinstance(node.value, ast.Dict):
-            names |= {k.value for k in node.value.keys if isinstance(k, ast.Constant)}
     return names
 
 
@@ -106,6 +100,27 @@ def test_named_config_files_exist(tree):
     assert yamls == {"plant.yaml", "reference.yaml", "controller.yaml"}
     for name in yamls:
         assert (CONFIG / name).is_file(), name
+
+
+@pytest.mark.parametrize("executable", sorted({*NODE_CONFIG, "recorder"}))
+def test_config_holds_the_default_of_every_node_parameter(executable):
+    """config/*.yaml is the one source of truth: a default for each parameter a node declares.
+
+    The nodes take every default from their file (none in code; ``executor`` aside, common to
+    all) and refuse to start with a file that lacks one.
+    """
+    from emps_control.nodes import common, controller_node, recorder_node, reference_node
+    from emps_plant_sim import node as plant_node
+
+    module = {"plant_sim": plant_node, "reference_generator": reference_node,
+              "controller": controller_node, "recorder": recorder_node}[executable]
+    config = NODE_CONFIG.get(executable, executable)
+    defaults = load_params(CONFIG / f"{config}.yaml", executable)
+    assert set(defaults) == set(module.PARAMETERS)
+    name = sorted(defaults)[-1]
+    del defaults[name]
+    with pytest.raises(RuntimeError, match=f"config/{config}.yaml has no {name} "):
+        common.require_parameters(defaults, module.PARAMETERS, config, executable, RuntimeError)
 
 
 # -- executing it against stand-ins of launch / launch_ros ---------------------------------

@@ -143,6 +143,18 @@ class Spec:
     constraints: str = ""
 
 
+def require_parameters(defaults: dict, specs: dict, config: str, node_name: str,
+                       error: type[Exception]) -> None:
+    """Raise ``error`` if ``config/<config>.yaml`` lacks a parameter the node declares.
+
+    The parameter files are the defaults' one source of truth: a stale copy (an older install)
+    is a clear error at start, not a node with parameters missing.
+    """
+    missing = sorted(set(specs) - set(defaults))
+    if missing:
+        raise error(f"config/{config}.yaml has no {', '.join(missing)} for node {node_name}")
+
+
 def declare_parameters(node, defaults: dict, specs: dict, fallback: Spec) -> None:
     """Declare each ``name: default`` with the descriptor of its spec (``fallback`` if none).
 

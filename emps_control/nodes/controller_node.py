@@ -76,6 +76,7 @@ from emps_control.nodes.common import (
     ns_of,
     quiet_on_shutdown,
     reliable_qos,
+    require_parameters,
     run_node,
 )
 from emps_control.nodes.common import kv as _kv
@@ -88,15 +89,9 @@ CONFIG = "controller"
 TRACE_QOS = reliable_qos(1000)   # controller_state: one status per sample, as LOOP_QOS
 SAFE_OUTPUT = ControllerOutput(0.0, 0.0, 0.0, 0.0, 0.0, "safe_stop")
 MAX_PENDING = 100   # unpaired measurements / references kept (older ones are dropped)
-NODE_DEFAULTS = {
-    "limits.travel": 0.5,
-    "limits.measured_position": 1.0,
-    "limits.max_motor_velocity": 1000.0,
-    "limits.max_velocity": 2.0,
-    "limits.max_acceleration": 100.0,
-    "limits.max_prediction_samples": 20,
-    "resync.keep_adapted": True,
-}
+NODE_PARAMETERS = ("limits.travel", "limits.measured_position", "limits.max_motor_velocity",
+                   "limits.max_velocity", "limits.max_acceleration",
+                   "limits.max_prediction_samples", "resync.keep_adapted")
 
 
 class ControllerNodeError(RuntimeError):
@@ -240,16 +235,14 @@ class ControllerNode(Node):
 
     def _declare_parameters(self) -> None:
         defaults = load_config(CONFIG, NODE_NAME)
-        self._names = list(defaults)
-        fallback = Spec(f"see config/{CONFIG}.yaml")
-        declare_parameters(self, defaults, PARAMETERS, fallback)
-        declare_parameters(self, NODE_DEFAULTS, PARAMETERS, fallback)
-        self._limits = {name: self.get_parameter(name).value for name in NODE_DEFAULTS}
+        require_parameters(defaults, PARAMETERS, CONFIG, NODE_NAME, ControllerNodeError)
+        self._names = [name for name in defaults if name not in NODE_PARAMETERS]
+        declare_parameters(self, defaults, PARAMETERS, Spec(f"see config/{CONFIG}.yaml"))
+        self._limits = {name: self.get_parameter(name).value for name in NODE_PARAMETERS}
 
-    @staticmethod
-    def _check_limit(name: str, value) -> str:
+    def _check_limit(self, name: str, value) -> str:
         """Why ``value`` is bad for the node parameter ``name`` ('' if fine)."""
-        default = NODE_DEFAULTS[name]
+        default = self._limits[name]     # of the type it was declared with
         if isinstance(default, bool):
             return "" if isinstance(value, bool) else f"{name} = {value!r}: must be a bool"
         if isinstance(value, bool) or not isinstance(value, type(default)):

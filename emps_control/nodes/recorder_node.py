@@ -17,7 +17,6 @@ import importlib
 import time
 
 import rclpy
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import (
@@ -30,28 +29,43 @@ from rclpy.task import Future
 from std_srvs.srv import Trigger
 
 from emps_control.bag import (
-    DEFAULT_CHUNK_SIZE,
     BagError,
     BagWriter,
     default_bag_path,
     message_definition,
 )
+from emps_control.config import load_config
 from emps_control.nodes.common import (
+    PARAMETER_ERRORS,
+    Spec,
     declare_executor_parameter,
+    declare_parameters,
+    require_parameters,
     run_node,
     spin_until_shutdown,
 )
 
 NODE_NAME = "recorder"
-DEFAULT_TOPICS = [
-    "measurement",
-    "command",
-    "reference",
-    "ground_truth",
-    "controller_state",
-    "plant_state",
-    "/clock",
-]
+CONFIG = "recorder"
+PARAMETERS = {
+    "topics": Spec("Topics to record. Relative names resolve in the node's namespace and "
+                   "remaps apply; each type is discovered from the topic's publishers."),
+    "output_dir": Spec("Bag directory to create; must not exist. Empty: "
+                       "bags/<YYYY_MM_DD-HH_MM_SS> in the working directory."),
+    "discovery_timeout": Spec("Seconds to wait for the publishers of all topics before warning "
+                              "about the missing ones; a topic whose publisher appears later "
+                              "is still recorded.", 0.0, 3600.0),
+    "queue_depth": Spec("Subscription keep-last depth; deep so that bursts in lockstep are not "
+                        "dropped.", 1, 100000),
+    "chunk_size": Spec("MCAP chunk size in bytes; a chunk goes to disk when full, so a crash "
+                       "loses at most the chunk in progress.", 1024, 64 * 1024 * 1024),
+    "flush_period": Spec("Also close the chunk in progress at least this often (s, steady "
+                         "time), so a crash loses at most this much; 0 disables.", 0.0, 3600.0),
+    "progress_period": Spec("Log the message counts this often (s, steady time); 0 disables.",
+                            0.0, 3600.0),
+    "exit_on_stop": Spec("Exit (code 0) shortly after ~/stop has finalised the bag.",
+                         read_only=False),
+}
 DISCOVERY_PERIOD = 0.1
 STOP_EXIT_DELAY = 0.5
 
@@ -128,37 +142,9 @@ class RecorderNode(Node):
         self._discover()
 
     def _declare_parameters(self) -> None:
-        def declare(name, default, description, read_only=True, **ranges):
-            descriptor = ParameterDescriptor(description=description, read_only=read_only,
-                                             **ranges)
-            self.declare_parameter(name, default, descriptor)
-
-        declare("topics", DEFAULT_TOPICS,
-                "Topics to record. Relative names resolve in the node's namespace and remaps "
-                "apply; each type is discovered from the topic's publishers.")
-        declare("output_dir", "",
-                "Bag directory to create; must not exist. Empty: bags/<YYYY_MM_DD-HH_MM_SS> in "
-                "the working directory.")
-        declare("discovery_timeout", 5.0,
-                "Seconds to wait for the publishers of all topics before warning about the "
-                "missing ones; a topic whose publisher appears later is still recorded.",
-                floating_point_range=[FloatingPointRange(from_value=0.0, to_value=3600.0)])
-        declare("queue_depth", 1000,
-                "Subscription keep-last depth; deep so that bursts in lockstep are not dropped.",
-                integer_range=[IntegerRange(from_value=1, to_value=100000)])
-        declare("chunk_size", DEFAULT_CHUNK_SIZE,
-                "MCAP chunk size in bytes; a chunk goes to disk when full, so a crash loses at "
-                "most the chunk in progress.",
-                integer_range=[IntegerRange(from_value=1024, to_value=64 * 1024 * 1024)])
-        declare("flush_period", 1.0,
-                "Also close the chunk in progress at least this often (s, steady time), so a "
-                "crash loses at most this much; 0 disables.",
-                floating_point_range=[FloatingPointRange(from_value=0.0, to_value=3600.0)])
-        declare("progress_period", 5.0,
-                "Log the message counts this often (s, steady time); 0 disables.",
-                floating_point_range=[FloatingPointRange(from_value=0.0, to_value=3600.0)])
-        declare("exit_on_stop", True,
-                "Exit (code 0) shortly after ~/stop has finalised the bag.", read_only=False)
+        defaults = load_config(CONFIG, NODE_NAME)
+        require_parameters(defaults, PARAMETERS, CONFIG, NODE_NAME, RecorderError)
+        declare_parameters(self, defaults, PARAMETERS, Spec(f"see config/{CONFIG}.yaml"))
 
     # -- discovery ------------------------------------------------------------------------
 

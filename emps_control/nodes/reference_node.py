@@ -57,6 +57,7 @@ from emps_control.nodes.common import (
     declare_parameters,
     ns_of,
     quiet_on_shutdown,
+    require_parameters,
     run_node,
     stamp_of,
 )
@@ -96,7 +97,6 @@ PARAMETERS = {
     "autostart": _spec("Start the profile at the first measurement (and again after a plant "
                        "reset) (bool)"),
 }
-NODE_DEFAULTS = {"autostart": True}
 
 
 def _point(sample: ReferenceSample, offset: float, after_ns: int) -> JointTrajectoryPoint:
@@ -148,8 +148,8 @@ class ReferenceNode(Node):
     # -- parameters -------------------------------------------------------------------------
 
     def _declare_parameters(self) -> None:
-        defaults = dict(NODE_DEFAULTS)
-        defaults.update(load_config(CONFIG, NODE_NAME))
+        defaults = load_config(CONFIG, NODE_NAME)
+        require_parameters(defaults, PARAMETERS, CONFIG, NODE_NAME, ReferenceNodeError)
         self._names = [name for name in defaults if name != "autostart"]
         declare_parameters(self, defaults, PARAMETERS, _spec(f"see config/{CONFIG}.yaml"))
 
