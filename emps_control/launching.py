@@ -40,6 +40,8 @@ import time
 from typing import Iterable, Iterator, Mapping, Sequence
 
 DOMAIN_ID_RANGE = (1, 100)
+STACK_DUMP_SIGNAL = signal.SIGUSR1   # a node logs its threads' stacks on it (nodes.common)
+STACK_DUMP_WAIT = 0.5                # s given to write them before SIGKILL
 PACKAGE = "emps_control"
 PACKAGE_ROOT = pathlib.Path(__file__).resolve().parent.parent
 # Used only when neither a console script nor package metadata knows the executable.
@@ -81,7 +83,8 @@ def ros_env(domain_id: int | None = None, base: Mapping[str, str] | None = None)
 
     ``ROS_DOMAIN_ID`` is ``domain_id`` or :func:`process_domain_id`; discovery is limited to
     localhost (``ROS_LOCALHOST_ONLY``, deprecated in Jazzy, is removed so it cannot conflict);
-    the RMW is Fast DDS; Python output is unbuffered so logs are complete when a node is killed.
+    the RMW is Fast DDS; Python output is unbuffered so logs are complete when a node is killed,
+    and a node that dies of a fatal signal (SIGSEGV, SIGABRT) logs every thread's Python stack.
     """
     env = dict(os.environ if base is None else base)
     env["ROS_DOMAIN_ID"] = str(process_domain_id() if domain_id is None else int(domain_id))
@@ -89,6 +92,7 @@ def ros_env(domain_id: int | None = None, base: Mapping[str, str] | None = None)
     env.pop("ROS_LOCALHOST_ONLY", None)
     env["RMW_IMPLEMENTATION"] = "rmw_fastrtps_cpp"
     env["PYTHONUNBUFFERED"] = "1"
+    env["PYTHONFAULTHANDLER"] = "1"
     env.setdefault("RCUTILS_COLORIZED_OUTPUT", "0")
     return env
 
@@ -321,12 +325,23 @@ class NodeProcess:
             self.send_signal(sig)
             code = self.wait(timeout)
         if code is None:
+            self._dump_stacks()
             self.send_signal(signal.SIGKILL)
             code = self._popen.wait()
         self.send_signal(signal.SIGKILL)  # leftovers of the group, if any
         self._stopped = True  # no more group signals: the id may be reused later
         self._forget()
         return code
+
+    def _dump_stacks(self) -> None:
+        """Ask a node that ignored SIGINT and SIGTERM to log where it is stuck.
+
+        Its threads' Python stacks (see ``nodes.common.run_node``), so that the log says why
+        it was killed.
+        """
+        with contextlib.suppress(ProcessLookupError, PermissionError, subprocess.TimeoutExpired):
+            os.kill(self._popen.pid, STACK_DUMP_SIGNAL)
+            self._popen.wait(STACK_DUMP_WAIT)
 
     def kill(self) -> int:
         """SIGKILL the process group at once (crash tests); return the exit code."""

@@ -112,6 +112,15 @@ def _result(demo_run) -> dict:
     return json.loads(demo_run["json"].read_text(encoding="utf-8"))
 
 
+def _exit_report(demo_run, run: dict, bad: dict) -> str:
+    """Say which node of which run exited with what, with the end of that node's log."""
+    name = f"{run['scenario']}_{run['mode']}"
+    logs = sorted((demo_run["out"] / "logs" / name).glob("*.log"))
+    tails = [f"----- {log.name} -----\n{log.read_text(errors='replace')[-3000:]}"
+             for log in logs if any(log.name.startswith(f"{name}.{node}") for node in bad)]
+    return f"{name}: nodes exited with {bad}\n" + "\n".join(tails)
+
+
 def test_exits_0_and_prints_the_table(demo_run):
     """Exit code 0; the metrics table on stdout, progress on stderr."""
     assert demo_run["code"] == 0, demo_run["stderr"][-5000:]
@@ -133,7 +142,8 @@ def test_json_has_the_emps_evaluate_schema(demo_run):
         assert set(METRIC_KEYS) <= set(run["metrics"])
         assert run["lockstep_misses"] == 0
         assert run["late_commands"] == 0
-        assert all(code == 0 for code in run["node_exit_codes"].values()), run
+        bad = {node: code for node, code in run["node_exit_codes"].items() if code != 0}
+        assert not bad, _exit_report(demo_run, run, bad)
 
 
 def test_bags_hold_every_sample(demo_run):

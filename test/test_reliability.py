@@ -765,3 +765,37 @@ def test_every_executable_exits_cleanly_within_a_second(nodes, tmp_path, sig):
         with pytest.raises(ProcessLookupError):
             os.killpg(proc.pid, 0)              # nothing left in its process group
         print(f"{name}: {threads} threads, exited {elapsed * 1e3:.0f} ms after {sig.name}")
+
+
+STUCK_NODE = """
+import signal, sys, time
+from rclpy.node import Node
+from emps_control.nodes.common import run_node
+
+def stuck_in_spin(node):
+    signal.signal(signal.SIGINT, signal.SIG_IGN)    # as if the spin loop never returned
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    node.get_logger().info("ready")
+    while True:
+        time.sleep(0.01)
+
+sys.exit(run_node(lambda: Node("stuck"), "stuck", (), spin=stuck_in_spin))
+"""
+
+
+@pytest.mark.ros
+def test_a_node_that_does_not_stop_logs_its_stacks_before_sigkill(nodes):
+    """``NodeProcess.stop`` asks a node that ignored SIGINT and SIGTERM where it is stuck.
+
+    Every node registers a stack dump on ``launching.STACK_DUMP_SIGNAL``; the launcher sends it
+    before SIGKILL, so the log of a node killed at shutdown says which call it was stuck in.
+    """
+    proc = nodes.start(sys.executable, ["-c", STUCK_NODE], name="stuck")
+    assert proc.wait_for_log(r"\]: ready", READY), proc.log_text()
+    started = time.monotonic()
+    code = proc.stop(timeout=0.5)
+    elapsed = time.monotonic() - started
+    log = proc.log_text()
+    assert code == -signal.SIGKILL, log
+    assert 1.0 <= elapsed < 1.0 + launching.STACK_DUMP_WAIT + 1.0, elapsed
+    assert "most recent call first" in log and "in stuck_in_spin" in log, log

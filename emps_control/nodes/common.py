@@ -10,6 +10,7 @@ from __future__ import annotations
 import atexit
 import contextlib
 import dataclasses
+import faulthandler
 import functools
 import os
 import signal
@@ -22,6 +23,8 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from emps_control.launching import STACK_DUMP_SIGNAL
 
 try:  # rclpy 7.1.6 (the pinned Jazzy wheels) has it; older Jazzy releases may not
     from rclpy.experimental import EventsExecutor
@@ -277,19 +280,21 @@ def _on_sigint(signum, frame) -> None:
 
 
 def run_node(node_class, node_name: str, startup_errors: tuple, args=None, *, spin=_spin,
-             teardown=_destroy, fast_exit: bool = True,
-             quiet_after_shutdown: bool = True) -> int:
+             teardown=_destroy, quiet_after_shutdown: bool = True) -> int:
     """Run ``node_class()`` until Ctrl-C, SIGTERM or shutdown; return the exit code (Jazzy).
 
     ``startup_errors`` raised while starting are logged as ``cannot start: ...`` and give exit
     code 1. ``spin(node)`` returns the code of a normal end, ``teardown(node, code)`` destroys
     the node and returns the final code. With ``quiet_after_shutdown`` an error raised after a
     signal has shut the context down inside a callback (e.g. "publisher's context is
-    invalid") is the requested shutdown, not an error. With ``fast_exit`` a command-line run
-    (``args`` None) ends through :func:`exit_now`.
+    invalid") is the requested shutdown, not an error. A command-line run (``args`` None)
+    ends through :func:`exit_now`.
     """
     if args is None:
         signal.signal(signal.SIGINT, _on_sigint)
+        # A node that does not stop can be asked where it is stuck (the launcher does so
+        # before SIGKILL): every thread's Python stack to stderr, even with the GIL held.
+        faulthandler.register(STACK_DUMP_SIGNAL, all_threads=True)
     node = None
     code = 0
     try:
@@ -308,15 +313,18 @@ def run_node(node_class, node_name: str, startup_errors: tuple, args=None, *, sp
         if node is not None:
             code = teardown(node, code)
         rclpy.try_shutdown()
-    return code if args is not None or not fast_exit else exit_now(code)
+    return code if args is not None else exit_now(code)
 
 
 def exit_now(code: int) -> int:
     """End the process now that rclpy is shut down: run the atexit handlers, skip teardown.
 
     Tearing down numpy, scipy and python-control module by module takes 0.5-1 s, too long for
-    "exit within a second of SIGINT/SIGTERM"; nothing in them needs finalising. Only for the
-    command line (``args`` None): an in-process caller of ``main(args)`` gets the code back.
+    "exit within a second of SIGINT/SIGTERM"; nothing in them needs finalising, and neither do
+    rclpy's and Fast DDS's C++ objects, whose destructors would run while the middleware's
+    threads still do (the node is destroyed and rclpy shut down before; a recorder's bag is
+    finalised in its teardown). Only for the command line (``args`` None): an in-process caller
+    of ``main(args)`` gets the code back.
     """
     atexit._run_exitfuncs()
     sys.stdout.flush()

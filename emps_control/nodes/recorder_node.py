@@ -308,11 +308,11 @@ def _teardown(node: RecorderNode, code: int) -> int:
 def main(args=None) -> int:
     """Run the recorder until Ctrl-C, SIGTERM, ``~/stop`` or shutdown; return the exit code.
 
-    Unlike the loop nodes it returns normally (no fast exit) and lets errors after a shutdown
-    propagate: the bag is finalised in the teardown.
+    Unlike the loop nodes it lets errors after a shutdown propagate (exit code 1); the bag is
+    finalised in the teardown, also after a signal.
     """
-    return run_node(RecorderNode, NODE_NAME, (RecorderError,), args, spin=_spin,
-                    teardown=_teardown, fast_exit=False, quiet_after_shutdown=False)
+    return run_node(RecorderNode, NODE_NAME, (RecorderError, *PARAMETER_ERRORS), args, spin=_spin,
+                    teardown=_teardown, quiet_after_shutdown=False)
 
 
 if __name__ == "__main__":
