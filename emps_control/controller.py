@@ -81,6 +81,7 @@ class Controller:
     def reset(self, keep_adapted: bool = True) -> None:
         """Observer to rest, friction model filter cleared (adapted ``M_S+-`` kept by default)."""
         self.observer.reset()
+        self.observer.augmented = True     # as a new observer: the structure is chosen anew
         self.friction_model.reset(keep_adapted=keep_adapted)
         self._structure = None
         self._m_frs = 0.0

@@ -298,3 +298,18 @@ def test_fused_controller_step_is_the_plain_law(setup, mode):
         assert abs(out.x_ed - x_ed) < 1e-12, (k, out.x_ed, x_ed)
         np.testing.assert_allclose(controller.observer.x, plain.x, rtol=1e-9, atol=1e-12)
         sim.step(out.u_servo)
+
+
+@pytest.mark.parametrize("mode", compensation.NAMES)
+def test_reset_gives_a_fresh_controller(setup, mode):
+    """After ``reset(keep_adapted=False)`` a used controller runs exactly as a new one."""
+    used = setup.build_controller(mode)
+    _run(setup, "reversal", mode, controller=used)
+    used.reset(keep_adapted=False)
+    new = setup.build_controller(mode)
+    assert used.observer.augmented == new.observer.augmented
+    np.testing.assert_array_equal(used.observer.x, new.observer.x)
+    _, again = _run(setup, "reversal", mode, controller=used)
+    _, fresh = _run(setup, "reversal", mode)
+    for key in fresh:
+        np.testing.assert_array_equal(again[key], fresh[key], err_msg=key)
