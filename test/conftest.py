@@ -51,6 +51,24 @@ def pytest_collection_modifyitems(config, items):
             item.add_marker(pytest.mark.flaky(reruns=1, reruns_delay=2))
 
 
+_reruns: list[tuple[str, str]] = []   # (test id, why its first attempt failed)
+
+
+def pytest_runtest_logreport(report):
+    """Keep why a rerun test failed the first time, for the summary (see below)."""
+    if report.outcome == "rerun":
+        crash = getattr(report.longrepr, "reprcrash", None)
+        _reruns.append((report.nodeid, crash.message if crash else str(report.longrepr)))
+
+
+def pytest_terminal_summary(terminalreporter):
+    """Say why each rerun test failed its first attempt: a flake must not pass unexplained."""
+    if _reruns:
+        terminalreporter.section("why tests were rerun")
+        for nodeid, message in _reruns:
+            terminalreporter.write_line(f"{nodeid}: {message[:1500]}")
+
+
 @pytest.fixture(scope="session", autouse=True)
 def ros_domain_id():
     """Isolate the session's ROS graph in ``os.environ``; yield the domain id, restore at end."""
