@@ -307,6 +307,26 @@ def test_unusable_output_dir_is_a_clear_error_at_start(nodes, tmp_path, case):
 
 
 @pytest.mark.ros
+def test_ctrl_c_during_start_up_leaves_a_finalised_bag(rclpy_context, tmp_path, monkeypatch):
+    """A KeyboardInterrupt once the bag exists (still in ``__init__``) closes it: it reads."""
+    from rclpy.parameter import Parameter
+
+    from emps_control.nodes import recorder_node
+
+    def interrupted(self):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(recorder_node.RecorderNode, "_discover", interrupted)
+    bag = tmp_path / "interrupted"
+    with pytest.raises(KeyboardInterrupt):
+        recorder_node.RecorderNode(context=rclpy_context, parameter_overrides=[
+            Parameter("output_dir", value=str(bag))])
+    assert read_bag(bag) == {}                   # rosbags opens it: finalised, empty
+    info = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert info["message_count"] == 0
+
+
+@pytest.mark.ros
 def test_namespaced_recorder_follows_its_own_sim_clock(nodes, rclpy_context, spin_until,
                                                        tmp_path):
     """Two drives side by side: ``-r __ns:=/axis1 -r /clock:=clock`` sees only /axis1.

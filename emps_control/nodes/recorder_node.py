@@ -123,6 +123,14 @@ class RecorderNode(Node):
             self.writer = BagWriter(output_dir, chunk_size=int(param("chunk_size").value))
         except BagError as exc:
             raise RecorderError(str(exc)) from None
+        try:
+            self._start()
+        except BaseException:   # e.g. Ctrl-C right now: leave a finalised (empty) bag
+            self.writer.close()
+            raise
+
+    def _start(self) -> None:
+        """Discover, flush, log and serve ~/stop (apart, so that any failure closes the bag)."""
         # fully qualified, remapped name (what the graph and the bag show) -> requested name
         self._pending: dict[str, str] = {}
         for name in self.topics:
@@ -132,10 +140,10 @@ class RecorderNode(Node):
             f"{', '.join(self._pending)}")
         self._discovery_timer = self.create_timer(DISCOVERY_PERIOD, self._discover,
                                                   clock=self._steady)
-        flush_period = float(param("flush_period").value)
+        flush_period = float(self.get_parameter("flush_period").value)
         if flush_period > 0:
             self.create_timer(flush_period, self._flush, clock=self._steady)
-        progress_period = float(param("progress_period").value)
+        progress_period = float(self.get_parameter("progress_period").value)
         if progress_period > 0:
             self.create_timer(progress_period, self._log_progress, clock=self._steady)
         self.create_service(Trigger, "~/stop", self._on_stop)
