@@ -327,6 +327,28 @@ def test_ctrl_c_during_start_up_leaves_a_finalised_bag(rclpy_context, tmp_path, 
 
 
 @pytest.mark.ros
+def test_a_callback_cut_off_by_a_signal_is_not_an_error(rclpy_context, tmp_path):
+    """SIGINT shuts the context down while discovery asks the graph: no error, exit code 0.
+
+    The recorder polls the graph every 0.1 s while a topic has no publisher; a signal landing
+    during that query made it raise "rcl node's context is invalid", and the recorder exit 1.
+    """
+    import rclpy
+    from rclpy.parameter import Parameter
+
+    from emps_control.nodes import recorder_node
+
+    node = recorder_node.RecorderNode(context=rclpy_context, parameter_overrides=[
+        Parameter("output_dir", value=str(tmp_path / "bag")),
+        Parameter("topics", value=["no_publisher_here"])])
+    rclpy.try_shutdown(context=rclpy_context)    # what rclpy's signal handler does
+    for callback in (node._discover, node._log_progress, node._flush):
+        assert callback() is None
+    assert node.exit_code == 0
+    node.finalise(log=False)
+
+
+@pytest.mark.ros
 def test_namespaced_recorder_follows_its_own_sim_clock(nodes, rclpy_context, spin_until,
                                                        tmp_path):
     """Two drives side by side: ``-r __ns:=/axis1 -r /clock:=clock`` sees only /axis1.

@@ -40,6 +40,7 @@ from emps_control.nodes.common import (
     Spec,
     declare_executor_parameter,
     declare_parameters,
+    quiet_on_shutdown,
     require_parameters,
     run_node,
     spin_until_shutdown,
@@ -156,6 +157,7 @@ class RecorderNode(Node):
 
     # -- discovery ------------------------------------------------------------------------
 
+    @quiet_on_shutdown
     def _discover(self) -> None:
         if self.writer.closed:
             return
@@ -211,6 +213,7 @@ class RecorderNode(Node):
 
     # -- recording ------------------------------------------------------------------------
 
+    @quiet_on_shutdown
     def _on_message(self, topic: str, data: bytes) -> None:
         if self.writer.closed:
             return
@@ -219,6 +222,7 @@ class RecorderNode(Node):
         except BagError as exc:
             self._fail(str(exc))
 
+    @quiet_on_shutdown
     def _flush(self) -> None:
         if self.writer.closed:
             return
@@ -232,6 +236,7 @@ class RecorderNode(Node):
         counts = ", ".join(f"{name} {count}" for name, count in self.writer.counts.items())
         return f"{self.writer.message_count} messages ({counts or 'no topics yet'})"
 
+    @quiet_on_shutdown
     def _log_progress(self) -> None:
         if self.writer.closed:
             return
@@ -267,6 +272,7 @@ class RecorderNode(Node):
         if not self.done.done():
             self.done.set_result(1)
 
+    @quiet_on_shutdown
     def _on_stop(self, request: Trigger.Request, response: Trigger.Response):
         try:
             finalised = self.finalise()
