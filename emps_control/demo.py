@@ -42,7 +42,7 @@ import numpy as np
 
 from . import compensation, launching
 from .bag import read_bag
-from .config import config_file
+from .config import config_file, load_config
 from .evaluate import adapt, format_table
 from .scenario import DISTURBANCE_FORCE, DISTURBANCE_TIME, SCENARIOS, Setup, metrics
 
@@ -50,8 +50,7 @@ DEMO_SCENARIOS = ("reversal", "disturbance")
 ADAPT_MODE = "injected"
 ADAPT_RUN = "adaptation"
 NODE_NAMES = ("plant_sim", "reference_generator", "controller", "recorder")
-RECORDED_TOPICS = ("measurement", "command", "reference", "ground_truth", "controller_state",
-                   "plant_state", "/clock")
+RECORDED_TOPICS = tuple(load_config("recorder", "recorder")["topics"])  # config/recorder.yaml
 READY_TIMEOUT = 60.0      # s wall time for the nodes to start and discover each other
 ATTEMPTS = 3
 # s wall time after discovery, for the publishers' side to match the recorder too (a lost
@@ -85,14 +84,15 @@ def node_overrides(scenario: str, mode: str, output_dir: str | None = None,
                       "disturbance.step_time": DISTURBANCE_TIME if disturbance else 0.0},
         "reference_generator": {"profile": profile_name(scenario), "autostart": True},
         "controller": {"compensation": mode},
-        "recorder": {"topics": list(RECORDED_TOPICS)},
+        "recorder": {},
     }
     if output_dir:
         overrides["recorder"]["output_dir"] = str(output_dir)
     return overrides
 
 
-PARAM_FILES = {"plant_sim": "plant", "reference_generator": "reference", "controller": "controller"}
+PARAM_FILES = {"plant_sim": "plant", "reference_generator": "reference", "controller": "controller",
+               "recorder": "recorder"}
 # Every drive's nodes follow its own clock: in the root namespace this is the identity.
 REMAPS = {"/clock": "clock"}
 

@@ -2,9 +2,10 @@
 
 There is no ``launch`` / ``ros2 run`` here, so this is the small part of them we need: start the
 same console scripts ``ros2 run emps_control <exe>`` would start, each in its own process group
-with its output in a log file, stop them like Ctrl-C does (SIGINT, then SIGTERM, then SIGKILL),
-and make sure none outlives its parent (``node_group``, an ``atexit`` hook and, on Linux, a
-parent-death SIGTERM: a node whose parent was SIGKILLed still shuts down cleanly).
+with its output in a log file, stop them like Ctrl-C does (SIGINT, then SIGTERM, then a stack
+dump request and SIGKILL), and make sure none outlives its parent (``node_group``, an ``atexit``
+hook and, on Linux, a parent-death SIGTERM: a node whose parent was SIGKILLed still shuts down
+cleanly).
 :func:`ros_env` isolates the graph: a per-process ``ROS_DOMAIN_ID``, discovery on localhost
 only, Fast DDS.
 
@@ -83,8 +84,7 @@ def ros_env(domain_id: int | None = None, base: Mapping[str, str] | None = None)
 
     ``ROS_DOMAIN_ID`` is ``domain_id`` or :func:`process_domain_id`; discovery is limited to
     localhost (``ROS_LOCALHOST_ONLY``, deprecated in Jazzy, is removed so it cannot conflict);
-    the RMW is Fast DDS; Python output is unbuffered so logs are complete when a node is killed,
-    and a node that dies of a fatal signal (SIGSEGV, SIGABRT) logs every thread's Python stack.
+    the RMW is Fast DDS; Python output is unbuffered so logs are complete when a node is killed.
     """
     env = dict(os.environ if base is None else base)
     env["ROS_DOMAIN_ID"] = str(process_domain_id() if domain_id is None else int(domain_id))
@@ -92,7 +92,6 @@ def ros_env(domain_id: int | None = None, base: Mapping[str, str] | None = None)
     env.pop("ROS_LOCALHOST_ONLY", None)
     env["RMW_IMPLEMENTATION"] = "rmw_fastrtps_cpp"
     env["PYTHONUNBUFFERED"] = "1"
-    env["PYTHONFAULTHANDLER"] = "1"
     env.setdefault("RCUTILS_COLORIZED_OUTPUT", "0")
     return env
 
@@ -310,7 +309,9 @@ class NodeProcess:
             os.killpg(self._popen.pid, sig)
 
     def stop(self, timeout: float = 5.0) -> int:
-        """Stop it (SIGINT, then SIGTERM, then SIGKILL, ``timeout`` s each); return the exit code.
+        """Stop it (SIGINT, then SIGTERM, ``timeout`` s each, then SIGKILL); return the exit code.
+
+        Before SIGKILL it sends ``STACK_DUMP_SIGNAL``, so the node logs where it hung.
 
         Whatever is left in its process group afterwards is killed too.
         """

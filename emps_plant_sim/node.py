@@ -95,7 +95,6 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
-from emps_control.config import load_config
 from emps_control.nodes.common import (
     LOOP_QOS,
     LOOP_READ_QOS,
@@ -104,10 +103,10 @@ from emps_control.nodes.common import (
     Spec,
     declare_parameters,
     listened,
+    node_defaults,
     ns_of,
     quiet_on_shutdown,
     reliable_qos,
-    require_parameters,
     run_node,
     stamp_of,
 )
@@ -330,8 +329,7 @@ class PlantSimNode(Node):
     # -- parameters -------------------------------------------------------------------------
 
     def _declare_parameters(self) -> None:
-        defaults = load_config(CONFIG, NODE_NAME)
-        require_parameters(defaults, PARAMETERS, CONFIG, NODE_NAME, PlantNodeError)
+        defaults = node_defaults(CONFIG, NODE_NAME, PARAMETERS, PlantNodeError)
         declare_parameters(self, defaults, PARAMETERS, Spec(f"see config/{CONFIG}.yaml"))
 
     @staticmethod

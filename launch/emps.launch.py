@@ -28,9 +28,6 @@ from launch_ros.actions import Node
 from launch_ros.parameter_descriptions import ParameterValue
 
 PACKAGE = "emps_control"
-# The topics the demo records (emps_control.demo.RECORDED_TOPICS).
-RECORDED_TOPICS = ["measurement", "command", "reference", "ground_truth", "controller_state",
-                   "plant_state", "/clock"]
 ARGUMENTS = (
     ("namespace", "", "namespace of the drive's nodes and topics ('' = root)"),
     ("compensation", "injected", "controller: none | linear | injected | feedforward | switched"),
@@ -76,8 +73,7 @@ def generate_launch_description():
         node("controller", "controller.yaml", {
             "compensation": ParameterValue(arg("compensation"), value_type=str),
         }),
-        node("recorder", None, {
-            "topics": RECORDED_TOPICS,
+        node("recorder", "recorder.yaml", {
             "output_dir": ParameterValue(arg("output_dir"), value_type=str),
         }, condition=IfCondition(arg("record"))),
     ])

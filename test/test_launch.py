@@ -28,7 +28,7 @@ CONFIG = REPO / "config"
 PACKAGE = "emps_control"
 REQUIRED_ARGUMENTS = {"namespace", "compensation", "profile", "timing_mode"}
 NODE_CONFIG = {"plant_sim": "plant", "reference_generator": "reference",
-               "controller": "controller"}
+               "controller": "controller", "recorder": "recorder"}
 
 
 def _console_scripts() -> set[str]:
@@ -38,8 +38,7 @@ def _console_scripts() -> set[str]:
 
 def _node_module_params(executable: str) -> set[str]:
     """Parameters a node declares: its config section plus the names its module declares."""
-    names = set(load_params(CONFIG / f"{NODE_CONFIG.get(executable, executable)}.yaml",
-                            executable))
+    names = set(load_params(CONFIG / f"{NODE_CONFIG[executable]}.yaml", executable))
     module = {"plant_sim": "emps_plant_sim/node.py",
               "reference_generator": "emps_control/nodes/reference_node.py",
               "controller": "emps_control/nodes/controller_node.py",
@@ -97,30 +96,57 @@ def test_named_config_files_exist(tree):
     yamls = {n.value for n in ast.walk(tree)
              if isinstance(n, ast.Constant) and isinstance(n.value, str)
              and n.value.endswith(".yaml")}
-    assert yamls == {"plant.yaml", "reference.yaml", "controller.yaml"}
+    assert yamls == {"plant.yaml", "reference.yaml", "controller.yaml", "recorder.yaml"}
     for name in yamls:
         assert (CONFIG / name).is_file(), name
 
 
-@pytest.mark.parametrize("executable", sorted({*NODE_CONFIG, "recorder"}))
+def _node_module(executable: str):
+    from emps_control.nodes import controller_node, recorder_node, reference_node
+    from emps_plant_sim import node as plant_node
+
+    return {"plant_sim": plant_node, "reference_generator": reference_node,
+            "controller": controller_node, "recorder": recorder_node}[executable]
+
+
+@pytest.mark.parametrize("executable", sorted(NODE_CONFIG))
 def test_config_holds_the_default_of_every_node_parameter(executable):
     """config/*.yaml is the one source of truth: a default for each parameter a node declares.
 
     The nodes take every default from their file (none in code; ``executor`` aside, common to
-    all) and refuse to start with a file that lacks one.
+    all).
     """
-    from emps_control.nodes import common, controller_node, recorder_node, reference_node
-    from emps_plant_sim import node as plant_node
-
-    module = {"plant_sim": plant_node, "reference_generator": reference_node,
-              "controller": controller_node, "recorder": recorder_node}[executable]
-    config = NODE_CONFIG.get(executable, executable)
+    config = NODE_CONFIG[executable]
     defaults = load_params(CONFIG / f"{config}.yaml", executable)
-    assert set(defaults) == set(module.PARAMETERS)
-    name = sorted(defaults)[-1]
-    del defaults[name]
-    with pytest.raises(RuntimeError, match=f"config/{config}.yaml has no {name} "):
-        common.require_parameters(defaults, module.PARAMETERS, config, executable, RuntimeError)
+    assert set(defaults) == set(_node_module(executable).PARAMETERS)
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize("executable", sorted(NODE_CONFIG))
+@pytest.mark.parametrize("fault", ["lacks_a_parameter", "missing"])
+def test_a_node_refuses_to_start_with_a_bad_parameter_file(executable, fault, monkeypatch,
+                                                            capfd, ros_domain_id):
+    """A stale file (a parameter missing) or no file: exit code 1 and a message naming it."""
+    from emps_control.nodes import common
+
+    config = NODE_CONFIG[executable]
+    real = common.load_config
+
+    def stale(name, node_name, overrides=()):
+        defaults = real(name, node_name, overrides)
+        del defaults[sorted(defaults)[-1]]
+        return defaults
+
+    def missing(name, node_name, overrides=()):
+        raise FileNotFoundError(f"no such file: {name}.yaml")
+
+    monkeypatch.setattr(common, "load_config", stale if fault == "lacks_a_parameter" else missing)
+    assert _node_module(executable).main([]) == 1
+    err = capfd.readouterr().err
+    expected = (f"config/{config}.yaml has no " if fault == "lacks_a_parameter"
+                else f"cannot read config/{config}.yaml: no such file")
+    assert "cannot start" in err and expected in err, err
+    assert "Traceback" not in err
 
 
 # -- executing it against stand-ins of launch / launch_ros ---------------------------------
@@ -271,13 +297,11 @@ def test_starts_the_four_nodes_of_the_package(description):
 
 
 def test_parameter_files_come_from_the_share_folder(description):
-    """Each node but the recorder gets its config/<name>.yaml from the package's share folder."""
+    """Each node gets its config/<name>.yaml from the package's share folder."""
     result, share = description
     for executable, node in _nodes(result).items():
         files = _files(node)
-        expected = [share / "config" / f"{NODE_CONFIG[executable]}.yaml"] \
-            if executable in NODE_CONFIG else []
-        assert files == expected, executable
+        assert files == [share / "config" / f"{NODE_CONFIG[executable]}.yaml"], executable
         for path in files:
             assert path.is_file()
             # the file has a section for this node (so it is not silently ignored)

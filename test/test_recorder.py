@@ -328,10 +328,12 @@ def test_ctrl_c_during_start_up_leaves_a_finalised_bag(rclpy_context, tmp_path, 
 
 @pytest.mark.ros
 def test_a_callback_cut_off_by_a_signal_is_not_an_error(rclpy_context, tmp_path):
-    """SIGINT shuts the context down while discovery asks the graph: no error, exit code 0.
+    """SIGINT shuts the context down while discovery asks the graph: the callback ends quietly.
 
     The recorder polls the graph every 0.1 s while a topic has no publisher; a signal landing
-    during that query made it raise "rcl node's context is invalid", and the recorder exit 1.
+    during that query raised "rcl node's context is invalid" out of the executor, and the
+    recorder exited 1 (seen in a stress run). Checked on the callback itself: undecorated it
+    raises on a shut-down context, as the recorder runs it, it does not.
     """
     import rclpy
     from rclpy.parameter import Parameter
@@ -342,9 +344,9 @@ def test_a_callback_cut_off_by_a_signal_is_not_an_error(rclpy_context, tmp_path)
         Parameter("output_dir", value=str(tmp_path / "bag")),
         Parameter("topics", value=["no_publisher_here"])])
     rclpy.try_shutdown(context=rclpy_context)    # what rclpy's signal handler does
-    for callback in (node._discover, node._log_progress, node._flush):
-        assert callback() is None
-    assert node.exit_code == 0
+    with pytest.raises(Exception, match="context is invalid"):
+        recorder_node.RecorderNode._discover.__wrapped__(node)
+    assert node._discover() is None
     node.finalise(log=False)
 
 

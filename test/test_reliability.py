@@ -799,3 +799,14 @@ def test_a_node_that_does_not_stop_logs_its_stacks_before_sigkill(nodes):
     assert code == -signal.SIGKILL, log
     assert 1.0 <= elapsed < 1.0 + launching.STACK_DUMP_WAIT + 1.0, elapsed
     assert "most recent call first" in log and "in stuck_in_spin" in log, log
+
+
+@pytest.mark.ros
+def test_a_node_that_crashes_logs_its_stacks(nodes):
+    """A fatal signal (here SIGABRT, as a C++ ``abort()`` in the middleware) logs the stacks."""
+    proc = nodes.start(sys.executable, ["-c", STUCK_NODE], name="crashing")
+    assert proc.wait_for_log(r"\]: ready", READY), proc.log_text()
+    os.kill(proc.pid, signal.SIGABRT)
+    assert proc.wait(10.0) == -signal.SIGABRT
+    log = proc.log_text()
+    assert "Fatal Python error: Aborted" in log and "in stuck_in_spin" in log, log

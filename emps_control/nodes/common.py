@@ -15,8 +15,10 @@ import functools
 import os
 import signal
 import sys
+import traceback
 
 import rclpy
+import yaml
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
@@ -24,6 +26,7 @@ from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValu
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from emps_control.config import load_config
 from emps_control.launching import STACK_DUMP_SIGNAL
 
 try:  # rclpy 7.1.6 (the pinned Jazzy wheels) has it; older Jazzy releases may not
@@ -146,16 +149,21 @@ class Spec:
     constraints: str = ""
 
 
-def require_parameters(defaults: dict, specs: dict, config: str, node_name: str,
-                       error: type[Exception]) -> None:
-    """Raise ``error`` if ``config/<config>.yaml`` lacks a parameter the node declares.
+def node_defaults(config: str, node_name: str, specs: dict, error: type[Exception]) -> dict:
+    """Return the defaults of ``node_name`` from ``config/<config>.yaml``; ``error`` if unusable.
 
-    The parameter files are the defaults' one source of truth: a stale copy (an older install)
-    is a clear error at start, not a node with parameters missing.
+    The parameter files are the defaults' one source of truth: a missing or broken file, or a
+    stale one (an older install) that lacks a parameter the node declares, is a clear error at
+    start, not a traceback or a node with parameters missing.
     """
+    try:
+        defaults = load_config(config, node_name)
+    except (OSError, ValueError, yaml.YAMLError) as exc:
+        raise error(f"cannot read config/{config}.yaml: {exc}") from None
     missing = sorted(set(specs) - set(defaults))
     if missing:
         raise error(f"config/{config}.yaml has no {', '.join(missing)} for node {node_name}")
+    return defaults
 
 
 def declare_parameters(node, defaults: dict, specs: dict, fallback: Spec) -> None:
@@ -280,20 +288,21 @@ def _on_sigint(signum, frame) -> None:
 
 
 def run_node(node_class, node_name: str, startup_errors: tuple, args=None, *, spin=_spin,
-             teardown=_destroy, quiet_after_shutdown: bool = True) -> int:
+             teardown=_destroy) -> int:
     """Run ``node_class()`` until Ctrl-C, SIGTERM or shutdown; return the exit code (Jazzy).
 
     ``startup_errors`` raised while starting are logged as ``cannot start: ...`` and give exit
     code 1. ``spin(node)`` returns the code of a normal end, ``teardown(node, code)`` destroys
-    the node and returns the final code. With ``quiet_after_shutdown`` an error raised after a
-    signal has shut the context down inside a callback (e.g. "publisher's context is
-    invalid") is the requested shutdown, not an error. A command-line run (``args`` None)
-    ends through :func:`exit_now`.
+    the node and returns the final code. An error raised after a signal has shut the context
+    down inside a callback (e.g. "publisher's context is invalid") is the requested shutdown,
+    not an error. A command-line run (``args`` None) ends through :func:`exit_now`, also after
+    an unexpected error (its traceback logged, exit code 1); an in-process caller gets it.
     """
     if args is None:
         signal.signal(signal.SIGINT, _on_sigint)
-        # A node that does not stop can be asked where it is stuck (the launcher does so
-        # before SIGKILL): every thread's Python stack to stderr, even with the GIL held.
+        # Where it was: every thread's Python stack to stderr (even with the GIL held) on a
+        # fatal signal, and on request, which the launcher makes of a node that does not stop.
+        faulthandler.enable(all_threads=True)
         faulthandler.register(STACK_DUMP_SIGNAL, all_threads=True)
     node = None
     code = 0
@@ -307,8 +316,11 @@ def run_node(node_class, node_name: str, startup_errors: tuple, args=None, *, sp
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception:
-        if rclpy.ok() or not quiet_after_shutdown:
-            raise
+        if rclpy.ok():              # not the requested shutdown: a real error
+            if args is not None:
+                raise
+            traceback.print_exc()
+            code = 1
     finally:
         if node is not None:
             code = teardown(node, code)

@@ -61,7 +61,6 @@ from std_srvs.srv import SetBool, Trigger
 from trajectory_msgs.msg import JointTrajectory
 
 from emps_control import compensation as comp
-from emps_control.config import load_config
 from emps_control.controller import ControllerOutput
 from emps_control.design import DesignError, DesignSettings, design
 from emps_control.friction_model import FrictionModelError, FrictionModelParams
@@ -73,10 +72,10 @@ from emps_control.nodes.common import (
     StampGuard,
     declare_parameters,
     listened,
+    node_defaults,
     ns_of,
     quiet_on_shutdown,
     reliable_qos,
-    require_parameters,
     run_node,
 )
 from emps_control.nodes.common import kv as _kv
@@ -89,10 +88,6 @@ CONFIG = "controller"
 TRACE_QOS = reliable_qos(1000)   # controller_state: one status per sample, as LOOP_QOS
 SAFE_OUTPUT = ControllerOutput(0.0, 0.0, 0.0, 0.0, 0.0, "safe_stop")
 MAX_PENDING = 100   # unpaired measurements / references kept (older ones are dropped)
-NODE_PARAMETERS = ("limits.travel", "limits.measured_position", "limits.max_motor_velocity",
-                   "limits.max_velocity", "limits.max_acceleration",
-                   "limits.max_prediction_samples", "resync.keep_adapted")
-
 
 class ControllerNodeError(RuntimeError):
     """The node cannot start with these parameters; the message is meant for the user."""
@@ -161,6 +156,8 @@ PARAMETERS = {
     "resync.keep_adapted": Spec("Keep the adapted M_S+- when the plant resets or restarts "
                                 "(bool)", read_only=False),
 }
+# The node's own parameters (input checks, resync), not the controller design's.
+NODE_PARAMETERS = tuple(name for name in PARAMETERS if name.startswith(("limits.", "resync.")))
 
 
 def _bool(value: bool) -> str:
@@ -234,8 +231,7 @@ class ControllerNode(Node):
     # -- parameters -------------------------------------------------------------------------
 
     def _declare_parameters(self) -> None:
-        defaults = load_config(CONFIG, NODE_NAME)
-        require_parameters(defaults, PARAMETERS, CONFIG, NODE_NAME, ControllerNodeError)
+        defaults = node_defaults(CONFIG, NODE_NAME, PARAMETERS, ControllerNodeError)
         self._names = [name for name in defaults if name not in NODE_PARAMETERS]
         declare_parameters(self, defaults, PARAMETERS, Spec(f"see config/{CONFIG}.yaml"))
         self._limits = {name: self.get_parameter(name).value for name in NODE_PARAMETERS}

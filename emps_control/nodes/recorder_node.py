@@ -34,14 +34,13 @@ from emps_control.bag import (
     default_bag_path,
     message_definition,
 )
-from emps_control.config import load_config
 from emps_control.nodes.common import (
     PARAMETER_ERRORS,
     Spec,
     declare_executor_parameter,
     declare_parameters,
+    node_defaults,
     quiet_on_shutdown,
-    require_parameters,
     run_node,
     spin_until_shutdown,
 )
@@ -151,8 +150,7 @@ class RecorderNode(Node):
         self._discover()
 
     def _declare_parameters(self) -> None:
-        defaults = load_config(CONFIG, NODE_NAME)
-        require_parameters(defaults, PARAMETERS, CONFIG, NODE_NAME, RecorderError)
+        defaults = node_defaults(CONFIG, NODE_NAME, PARAMETERS, RecorderError)
         declare_parameters(self, defaults, PARAMETERS, Spec(f"see config/{CONFIG}.yaml"))
 
     # -- discovery ------------------------------------------------------------------------
@@ -272,7 +270,6 @@ class RecorderNode(Node):
         if not self.done.done():
             self.done.set_result(1)
 
-    @quiet_on_shutdown
     def _on_stop(self, request: Trigger.Request, response: Trigger.Response):
         try:
             finalised = self.finalise()
@@ -322,11 +319,10 @@ def _teardown(node: RecorderNode, code: int) -> int:
 def main(args=None) -> int:
     """Run the recorder until Ctrl-C, SIGTERM, ``~/stop`` or shutdown; return the exit code.
 
-    Unlike the loop nodes it lets errors after a shutdown propagate (exit code 1); the bag is
-    finalised in the teardown, also after a signal.
+    The bag is finalised in the teardown, also after a signal; a bag error gives exit code 1.
     """
     return run_node(RecorderNode, NODE_NAME, (RecorderError, *PARAMETER_ERRORS), args, spin=_spin,
-                    teardown=_teardown, quiet_after_shutdown=False)
+                    teardown=_teardown)
 
 
 if __name__ == "__main__":

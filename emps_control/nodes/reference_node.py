@@ -46,7 +46,6 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from emps_control.config import load_config
 from emps_control.nodes.common import (
     LOOP_QOS,
     LOOP_READ_QOS,
@@ -55,9 +54,9 @@ from emps_control.nodes.common import (
     Spec,
     StampGuard,
     declare_parameters,
+    node_defaults,
     ns_of,
     quiet_on_shutdown,
-    require_parameters,
     run_node,
     stamp_of,
 )
@@ -148,8 +147,7 @@ class ReferenceNode(Node):
     # -- parameters -------------------------------------------------------------------------
 
     def _declare_parameters(self) -> None:
-        defaults = load_config(CONFIG, NODE_NAME)
-        require_parameters(defaults, PARAMETERS, CONFIG, NODE_NAME, ReferenceNodeError)
+        defaults = node_defaults(CONFIG, NODE_NAME, PARAMETERS, ReferenceNodeError)
         self._names = [name for name in defaults if name != "autostart"]
         declare_parameters(self, defaults, PARAMETERS, _spec(f"see config/{CONFIG}.yaml"))
 
