@@ -810,3 +810,29 @@ def test_a_node_that_crashes_logs_its_stacks(nodes):
     assert proc.wait(10.0) == -signal.SIGABRT
     log = proc.log_text()
     assert "Fatal Python error: Aborted" in log and "in stuck_in_spin" in log, log
+
+
+@pytest.mark.ros
+def test_a_stopped_node_leaves_the_graph_at_once(nodes, ros_node, spin_until):
+    """Its node and endpoints are gone from a peer's graph right after it exits.
+
+    Each node process keeps its DDS participant to the end (``nodes.common._keep_participant``):
+    only a hidden node, with no endpoints but discovery's, stays until its lease ends.
+    """
+    namespace = "/leaving"      # apart from the other tests' (and killed nodes') leftovers
+    proc = nodes.start("controller", launching.ros_args(namespace=namespace), name="controller")
+    assert proc.wait_for_log(r"\]: ready", READY), proc.log_text()
+
+    def graph():
+        names = {name for name, ns in ros_node.get_node_names_and_namespaces() if ns == namespace}
+        subscribers = {info.node_name for info in
+                       ros_node.get_subscriptions_info_by_topic(f"{namespace}/measurement")}
+        return names, subscribers
+
+    assert spin_until(ros_node, lambda: graph() == ({"controller", "_controller_exit"},
+                                                    {"controller"}), 20)
+    proc.send_signal(signal.SIGINT)
+    assert proc.wait(5.0) == 0, proc.log_text()
+    gone = time.monotonic()
+    assert spin_until(ros_node, lambda: "controller" not in graph()[0] and not graph()[1], 2.0)
+    print(f"controller left the graph {time.monotonic() - gone:.3f} s after its exit")

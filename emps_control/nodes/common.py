@@ -24,6 +24,7 @@ from diagnostic_msgs.msg import KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from emps_control.config import load_config
@@ -223,6 +224,9 @@ def make_executor(name: str):
     return EventsExecutor() if name == "events" else SingleThreadedExecutor()
 
 
+_retired_executors = []   # see spin_until_shutdown
+
+
 def spin_until_shutdown(node, executor_name: str, done=None) -> None:
     """Spin ``node`` on the executor ``executor_name`` until shutdown or ``done`` completes.
 
@@ -233,10 +237,15 @@ def spin_until_shutdown(node, executor_name: str, done=None) -> None:
     (ros2/rclpy#1371: one per message taken).
     """
     executor = make_executor(executor_name)
-    executor.add_node(node)
-    if done is not None:
-        done.add_done_callback(lambda _: executor.wake())
+    # Never destroyed: an EventsExecutor destroyed with callbacks still registered aborts the
+    # process ("Destroying callback manager with callbacks remaining", seen once in a stress
+    # run of stops, cause not found). A node process ends soon after its spin; an in-process
+    # caller keeps one executor per run.
+    _retired_executors.append(executor)
     try:
+        executor.add_node(node)
+        if done is not None:
+            done.add_done_callback(lambda _: executor.wake())
         with spinning():
             while node.context.ok() and not (done is not None and done.done()):
                 executor.spin_once(timeout_sec=0.1)
@@ -258,6 +267,26 @@ def _spin(node) -> int:
 def _destroy(node, code: int) -> int:
     node.destroy_node()
     return code
+
+
+_participant_keepers = []   # see _keep_participant
+
+
+def _keep_participant(node) -> None:
+    """Keep the process's DDS participant alive until the process ends (command line only).
+
+    rmw_fastrtps deletes the participant with the process's last node, and Fast DDS 2.14 can
+    deadlock there: ``DomainParticipant::set_listener`` in ``destroy_participant`` waits, holding
+    the GIL, for a discovery callback that waits for a lock of its own (seen as a node that
+    ignores SIGINT and SIGTERM when its peers shut down at the same moment, stacks taken with
+    py-spy). A second, hidden node without services keeps the participant, so destroying the
+    node still removes it and its endpoints from the graph; the participant goes with the
+    process (``exit_now``), its peers drop it at the end of its lease.
+    """
+    _participant_keepers.append(rclpy.create_node(
+        f"_{node.get_name()}_exit", namespace=node.get_namespace(), context=node.context,
+        use_global_arguments=False, enable_rosout=False, start_parameter_services=False,
+        parameter_overrides=[Parameter("start_type_description_service", value=False)]))
 
 
 _spinning = False    # inside a spin loop (see _on_sigint)
@@ -309,6 +338,8 @@ def run_node(node_class, node_name: str, startup_errors: tuple, args=None, *, sp
     try:
         rclpy.init(args=args)
         node = node_class()
+        if args is None:
+            _keep_participant(node)
         code = spin(node)
     except startup_errors as exc:
         rclpy.logging.get_logger(node_name).error(f"cannot start: {exc}")
