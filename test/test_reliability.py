@@ -836,3 +836,33 @@ def test_a_stopped_node_leaves_the_graph_at_once(nodes, ros_node, spin_until):
     gone = time.monotonic()
     assert spin_until(ros_node, lambda: "controller" not in graph()[0] and not graph()[1], 2.0)
     print(f"controller left the graph {time.monotonic() - gone:.3f} s after its exit")
+
+
+SIGINT_IN_START_UP = """
+import os, signal, sys, time
+from rclpy.node import Node
+from emps_control.nodes.common import run_node
+
+class SlowToStart(Node):
+    def __init__(self):
+        super().__init__("slow_to_start")
+        os.kill(os.getpid(), signal.SIGINT)       # Ctrl-C while the node is being built
+        time.sleep(0.3)
+        print("start-up went on", flush=True)
+
+sys.exit(run_node(SlowToStart, "slow_to_start", ()))
+"""
+
+
+@pytest.mark.ros
+def test_ctrl_c_during_start_up_ends_the_node_cleanly(nodes):
+    """After rclpy.init a SIGINT shuts the context down and the node ends with 0, no traceback.
+
+    No KeyboardInterrupt is raised wherever start-up is at that moment: it used to land in
+    run_node's own error handling (after an rclpy call failed on the shut-down context) and end
+    the node with a traceback and -SIGINT (seen in a stress run).
+    """
+    proc = nodes.start(sys.executable, ["-c", SIGINT_IN_START_UP], name="slow_to_start")
+    assert proc.wait(30.0) == 0, proc.log_text()
+    log = proc.log_text()
+    assert "start-up went on" in log and "Traceback" not in log, log

@@ -8,7 +8,6 @@ starts and ends (exit codes, fast exit from the command line).
 from __future__ import annotations
 
 import atexit
-import contextlib
 import dataclasses
 import faulthandler
 import functools
@@ -246,9 +245,8 @@ def spin_until_shutdown(node, executor_name: str, done=None) -> None:
         executor.add_node(node)
         if done is not None:
             done.add_done_callback(lambda _: executor.wake())
-        with spinning():
-            while node.context.ok() and not (done is not None and done.done()):
-                executor.spin_once(timeout_sec=0.1)
+        while node.context.ok() and not (done is not None and done.done()):
+            executor.spin_once(timeout_sec=0.1)
     finally:
         executor.remove_node(node)
         executor.shutdown()
@@ -289,30 +287,19 @@ def _keep_participant(node) -> None:
         parameter_overrides=[Parameter("start_type_description_service", value=False)]))
 
 
-_spinning = False    # inside a spin loop (see _on_sigint)
-
-
-@contextlib.contextmanager
-def spinning():
-    """Mark the spin loop: a SIGINT in it ends the loop through the shut-down context."""
-    global _spinning
-    _spinning = True
-    try:
-        yield
-    finally:
-        _spinning = False
+_rclpy_handles_sigint = False   # set once rclpy.init has installed its handler
 
 
 def _on_sigint(signum, frame) -> None:
     """Handle SIGINT at the Python level in a command-line node.
 
-    rclpy's own handler (installed by ``rclpy.init``) shuts the context down, which ends the
-    spin loop, and then calls this one. While spinning it does nothing: a KeyboardInterrupt
-    would be raised in whatever callback runs at that moment, and the EventsExecutor logs an
-    exception escaping a callback as a fatal error. Before and after the loop (start-up,
-    teardown) it is Python's default, KeyboardInterrupt.
+    Once ``rclpy.init`` has run, its own handler shuts the context down, which ends start-up
+    or the spin loop, and then calls this one, which does nothing: a KeyboardInterrupt would be
+    raised wherever Python is at that moment, in a callback (which the EventsExecutor logs as a
+    fatal error) or in the middle of the start-up's error handling. Before, it is Python's
+    default, KeyboardInterrupt.
     """
-    if not _spinning:
+    if not _rclpy_handles_sigint:
         raise KeyboardInterrupt
 
 
@@ -327,6 +314,7 @@ def run_node(node_class, node_name: str, startup_errors: tuple, args=None, *, sp
     not an error. A command-line run (``args`` None) ends through :func:`exit_now`, also after
     an unexpected error (its traceback logged, exit code 1); an in-process caller gets it.
     """
+    global _rclpy_handles_sigint
     if args is None:
         signal.signal(signal.SIGINT, _on_sigint)
         # Where it was: every thread's Python stack to stderr (even with the GIL held) on a
@@ -337,6 +325,8 @@ def run_node(node_class, node_name: str, startup_errors: tuple, args=None, *, sp
     code = 0
     try:
         rclpy.init(args=args)
+        if args is None:
+            _rclpy_handles_sigint = True
         node = node_class()
         if args is None:
             _keep_participant(node)

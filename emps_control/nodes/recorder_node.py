@@ -125,7 +125,7 @@ class RecorderNode(Node):
             raise RecorderError(str(exc)) from None
         try:
             self._start()
-        except BaseException:   # e.g. Ctrl-C right now: leave a finalised (empty) bag
+        except BaseException:   # whatever it is: leave a finalised (empty) bag
             self.writer.close()
             raise
 
