@@ -36,14 +36,19 @@ def _console_scripts() -> set[str]:
     return set(re.findall(r"['\"]\s*([\w.-]+)\s*=\s*[\w.]+\s*:\s*\w+\s*['\"]", text))
 
 
+def _node_module(executable: str):
+    from emps_control.nodes import controller_node, recorder_node, reference_node
+    from emps_plant_sim import node as plant_node
+
+    return {"plant_sim": plant_node, "reference_generator": reference_node,
+            "controller": controller_node, "recorder": recorder_node}[executable]
+
+
 def _node_module_params(executable: str) -> set[str]:
     """Parameters a node declares: its config section plus the names its module declares."""
     names = set(load_params(CONFIG / f"{NODE_CONFIG[executable]}.yaml", executable))
-    module = {"plant_sim": "emps_plant_sim/node.py",
-              "reference_generator": "emps_control/nodes/reference_node.py",
-              "controller": "emps_control/nodes/controller_node.py",
-              "recorder": "emps_control/nodes/recorder_node.py"}[executable]
-    tree = ast.parse((REPO / module).read_text(encoding="utf-8"))
+    source = pathlib.Path(_node_module(executable).__file__).read_text(encoding="utf-8")
+    tree = ast.parse(source)
     for node in ast.walk(tree):
         # declare("name", ...) / self.declare_parameter("name", ...)
         if isinstance(node, ast.Call) and node.args and isinstance(node.args[0], ast.Constant) \
@@ -99,14 +104,6 @@ def test_named_config_files_exist(tree):
     assert yamls == {"plant.yaml", "reference.yaml", "controller.yaml", "recorder.yaml"}
     for name in yamls:
         assert (CONFIG / name).is_file(), name
-
-
-def _node_module(executable: str):
-    from emps_control.nodes import controller_node, recorder_node, reference_node
-    from emps_plant_sim import node as plant_node
-
-    return {"plant_sim": plant_node, "reference_generator": reference_node,
-            "controller": controller_node, "recorder": recorder_node}[executable]
 
 
 @pytest.mark.parametrize("executable", sorted(NODE_CONFIG))
