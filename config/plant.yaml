@@ -13,6 +13,11 @@ plant_sim:
       gain: 0.01575               # N m/V, motor torque per servo voltage: 0.1575 N m at 10 V [paper]
       saturation: 10.0            # V, servo amplifier input range +-10 V [paper]
       current_loop_time_constant: 0.0005  # s, first-order lag of the current loop (~320 Hz bandwidth)
+      command_delay: 0.001        # s from a sample instant until the command computed from it
+                                  # acts (0 ... sample_period, whole internal steps). One full
+                                  # sample: a digital drive that writes its output at the next
+                                  # tick, which is also what gives a ROS loop a whole sample
+                                  # to answer.
     motor:
       inertia: 3.0e-5             # kg m^2, DC motor rotor with tachometer (typical 150 W servo motor)
     coupling:
@@ -38,8 +43,12 @@ plant_sim:
     tacho:
       gain: 0.0191                # V s/rad, DC tachometer, 2 V per 1000 rpm; its voltage is
                                   # converted back to rad/s with this gain at the plant interface
-      noise_std: 0.0              # V, white measurement noise of the tacho voltage
+      noise_std: 0.004            # V, white noise of the tacho voltage: 4 mV RMS, commutator
+                                  # ripple and pick-up of a small DC tacho sampled at 1 kHz
+                                  # (0.21 rad/s = 2 rpm at the motor); 0 = ideal sensor
       offset: 0.0                 # V, constant tacho offset voltage
+      adc_bits: 16                # bits of the drive's tacho converter (0 = not quantised)
+      adc_range: 10.0             # V, its input range +-: one step is 0.305 mV = 0.016 rad/s
     encoder:
       resolution: 1.25e-6         # m per count at the carriage [paper]
     # -- the node: timing, watchdog, start, injected load and faults (not physics: the

@@ -16,7 +16,7 @@ reference_generator:
     peak_acceleration: 1.0      # m/s^2, acceleration plateau: ~80 % of the drive's 1.23 m/s^2
     jerk: 200.0                 # m/s^3, bounded jerk spares the ~100 Hz resonance; 5 ms phases
     dwell_before: 0.05          # s, rest before the motion so the loop starts settled
-    dwell_after: 0.4            # s, rest after the motion; its last 300 ms give the residual
+    dwell_after: 0.7            # s, rest after the motion; its last 300 ms give the residual
     sample_period: 0.001        # s, control period; published jerk is the mean over one period
     standstill_duration: 0.5    # s, length of the standstill profile (disturbance-step test)
     autostart: true             # start the profile at the first measurement (and again after

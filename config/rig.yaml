@@ -43,6 +43,7 @@ rig:
       phase_end_margin: 0.01      # s, skipped before it ends
     lqg:                          # our LQG controller on the simulated rig (emps_rig_replay --lqg)
       disturbance_bandwidth_scale: 1.0
+      design_delay: 0.0           # s: the rig simulator applies our command over the sample
       lqr:                        # Bryson's rule on load-side quantities (rad = m at i = 1 m/rad)
         position_tolerance: 1.0e-4     # m: ~25 Hz position loop, near the rig's own 20 Hz
         twist_tolerance: 1.0e-3        # m, coupling twist of the stiff mapping

@@ -7,7 +7,8 @@ representation per strategy; switching converts the estimate so the switch is bu
 * canonical (``linear``): ``x_ed`` is the whole disturbance, the observer sees the whole input;
 * ``injected``: ``x_ed`` is the disturbance minus ``M_frs`` (the model is injected);
 * ``feedforward``: the observer does not see the feedforward ``M_frs / K_amp``, so its plant
-  state also lacks the steady-state response ``N_d * M_frs`` to it.
+  state also lacks the steady-state response ``N_d * M_frs`` to it, and its previous command
+  the feedforward voltage.
 """
 
 from __future__ import annotations
@@ -32,7 +33,8 @@ class Compensation:
     augmented = True             # observer carries the disturbance model
     uses_friction_model = False  # needs M_frs (and may adapt it)
     disturbance_offset = 0.0     # x_ed = canonical x_ed - offset * M_frs
-    state_offset = 0.0           # x_ep = canonical x_ep - offset * N_d * M_frs
+    state_offset = 0.0           # x_ep = canonical x_ep - offset * N_d * M_frs, and
+                                 # u_prev = canonical u_prev - offset * M_frs / K_amp
 
     def select(self, moving: bool) -> "Compensation":
         """Return the structure active now (a composite picks one of the basic strategies)."""
@@ -42,9 +44,13 @@ class Compensation:
         """Compensation terms for this sample."""
         raise NotImplementedError
 
-    def offset(self, n_d: np.ndarray) -> np.ndarray:
-        """How this structure's observer state differs from the canonical one per unit M_frs."""
-        return np.concatenate([self.state_offset * n_d, [self.disturbance_offset]])
+    def offset(self, n_d: np.ndarray, amp_gain: float) -> np.ndarray:
+        """Return how this structure's observer state differs from the canonical one.
+
+        Per unit M_frs, on ``[x_ep, x_ed, u_prev]``.
+        """
+        return np.concatenate([self.state_offset * n_d, [self.disturbance_offset,
+                                                         self.state_offset / amp_gain]])
 
 
 class NoCompensation(Compensation):

@@ -7,7 +7,7 @@ from typing import NamedTuple
 import numpy as np
 
 from . import compensation as comp
-from .design import Design
+from .design import DISTURBANCE, STATES, Design
 from .friction_model import FrictionModel
 from .observer import Observer
 from .reference import ReferenceSample
@@ -42,20 +42,21 @@ class Controller:
     def _use_design(self, design: Design) -> None:
         """Take the gains of ``design`` (the observer must already use it)."""
         self.design = design
-        self._feedback = np.concatenate([-design.K_p, [0.0], design.K_r])   # on [x_e, y_r]
+        self._feedback = np.concatenate([-design.feedback, design.K_r])   # on [x_e, y_r]
         self._k_d = float(design.K_d)
         self._gear = design.model.gear_ratio
-        # One matrix per (observer augmented, measurement valid) on [x_e, y, y_r]: rows 0-5
-        # the corrected estimate (no correction without a measurement), row 6 the feedback
-        # K_r y_r - K_p x_ep on that corrected estimate, so a sample needs a single product.
+        # One matrix per (observer augmented, measurement valid) on [x_e, y, y_r]: the first
+        # STATES rows the corrected estimate (no correction without a measurement), the last
+        # the feedback K_r y_r - K_p x_ep - K_u u_prev on that corrected estimate, so a sample
+        # needs a single product.
         self._fused = {}
         for augmented in (True, False):
             for measured in (True, False):
                 correct = (self.observer.correction(augmented) if measured
-                           else np.hstack([np.eye(6), np.zeros((6, 2))]))
-                feedback = np.concatenate([self._feedback[:6] @ correct, design.K_r])
+                           else np.hstack([np.eye(STATES), np.zeros((STATES, 2))]))
+                feedback = np.concatenate([self._feedback[:STATES] @ correct, design.K_r])
                 self._fused[augmented, measured] = np.vstack(
-                    [np.hstack([correct, np.zeros((6, 4))]), feedback])
+                    [np.hstack([correct, np.zeros((STATES, 4))]), feedback])
 
     @property
     def compensation(self) -> str:
@@ -93,11 +94,12 @@ class Controller:
         """Start again from a measurement (after a gap or a safe stop): no jump of the estimate.
 
         Like :meth:`reset`, but the observer starts at the measured position and velocity
-        (coupling untwisted, screw at the motor's speed, torque and disturbance zero) instead of
-        at rest at x = 0, so the first correction does not see a huge innovation.
+        (coupling untwisted, screw at the motor's speed, torque, disturbance and previous
+        command zero) instead of at rest at x = 0, so the first correction does not see a huge
+        innovation.
         """
         self.reset(keep_adapted=keep_adapted)
-        x = np.zeros(6)
+        x = np.zeros(STATES)
         phi = carriage_position / self.design.model.gear_ratio
         x[1] = x[3] = phi
         x[2] = x[4] = motor_velocity
@@ -137,7 +139,7 @@ class Controller:
         u_feedback = x.pop()
         if measured:
             if not obs.augmented:
-                x[5] = 0.0
+                x[DISTURBANCE] = 0.0
             position_error = ref.position - carriage_position
         else:
             position_error = ref.position - self._gear * x[3]
@@ -150,7 +152,7 @@ class Controller:
             x = self._transfer(previous, structure, m_frs, x)
             u_feedback = float(self._feedback @ np.array([*x, *ref]))
         self._m_frs = m_frs
-        x_ed = x[5]
+        x_ed = x[DISTURBANCE]
         if structure.uses_friction_model and measured:
             fm.adapt_step(ref.velocity, x_ed)     # not on a predicted (unmeasured) estimate
         law = structure.law(x_ed, m_frs, self._k_d, self.design.amp_gain)
@@ -168,12 +170,14 @@ class Controller:
                   m_frs: float, x: list) -> list:
         """Return the estimate ``x`` in the new structure's representation (bumpless switch)."""
         if not structure.augmented:
-            return [*x[:5], 0.0]
+            x = list(x)
+            x[DISTURBANCE] = 0.0
+            return x
         # The representation changes at the friction model output the old estimate refers to
         # (the previous sample's), so a new output of the model then acts through the new law
         # (e.g. the break-away kick at the start of a motion). Coming from a structure without
         # the model, the current output is used: the total disturbance estimate is kept.
-        n_d = self.design.N_d
-        old = previous.offset(n_d) if previous.augmented else np.zeros(6)
+        n_d, amp = self.design.N_d, self.design.amp_gain
+        old = previous.offset(n_d, amp) if previous.augmented else np.zeros(STATES)
         m_ref = self._m_frs if previous.uses_friction_model else m_frs
-        return (np.array(x) + m_ref * (old - structure.offset(n_d))).tolist()
+        return (np.array(x) + m_ref * (old - structure.offset(n_d, amp))).tolist()

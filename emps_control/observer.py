@@ -4,15 +4,17 @@ from __future__ import annotations
 
 import numpy as np
 
-from .design import Design
+from .design import DISTURBANCE, STATES, Design
 
 
 class Observer:
-    """Estimates ``x_e = [x_ep, x_ed]`` from the applied control signal and the measurements.
+    """Estimates ``x_e = [x_ep, x_ed, u_prev]`` from the commands and the measurements.
 
-    ``augmented=False`` is the plain observer of figure 6: the disturbance state is held at zero
-    and the gain without disturbance model is used. The injected friction model output ``f_d``
-    enters at the disturbance input (``E - L F`` of A4c; ``F`` is zero for the EMPS).
+    ``u_prev`` is the command of the previous sample, which still acts for the computational
+    delay (see :mod:`.design`); it is known, not estimated. ``augmented=False`` is the plain
+    observer of figure 6: the disturbance state is held at zero and the gain without
+    disturbance model is used. The injected friction model output ``f_d`` enters at the
+    disturbance input (``E - L F`` of A4c; ``F`` is zero for the EMPS).
     The measurement update ``x + M (y - C x)`` is applied by ``Controller.step``, fused with the
     state feedback on the corrected estimate into one product (its matrix: :meth:`correction`);
     the time update is :meth:`predict`.
@@ -20,7 +22,7 @@ class Observer:
 
     def __init__(self, design: Design):
         self.augmented = True
-        self.x = np.zeros(6)
+        self.x = np.zeros(STATES)
         self.design = design
 
     @property
@@ -34,7 +36,7 @@ class Observer:
         # Correction x + M (y - C x) = [I - M C | M] @ [x, y]; prediction
         # Phi x + Gamma u + Gamma_E f_d = [Phi | Gamma | Gamma_E] @ [x, u, f_d].
         self._correct = {
-            augmented: np.hstack([np.eye(6) - gain @ design.C, gain])
+            augmented: np.hstack([np.eye(STATES) - gain @ design.C, gain])
             for augmented, gain in ((True, design.M_aug), (False, design.M_plain))}
         self._predict = np.hstack([design.Phi, design.Gamma[:, None], design.Gamma_E[:, None]])
 
@@ -47,7 +49,7 @@ class Observer:
 
     def reset(self, x=None) -> None:
         """Start from rest (or from a given estimate)."""
-        self.x = np.zeros(6) if x is None else np.array(x, dtype=float)
+        self.x = np.zeros(STATES) if x is None else np.array(x, dtype=float)
 
     def predict(self, u_pc: float, f_d: float, x: list | None = None) -> None:
         """Time update to the next sample with the control signal the plant saw and ``f_d``.
@@ -59,9 +61,9 @@ class Observer:
             x = self.x.tolist()
         self.x = self._predict.dot(np.array([*x, u_pc, f_d]))
         if not self.augmented:
-            self.x[5] = 0.0
+            self.x[DISTURBANCE] = 0.0
 
     @property
     def disturbance(self) -> float:
         """Estimated disturbance ``x_ed`` (N m on the screw)."""
-        return float(self.x[5])
+        return float(self.x[DISTURBANCE])

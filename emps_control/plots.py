@@ -70,3 +70,62 @@ def write_evaluation_plots(traces: dict, folder: str) -> list[str]:
             f"reversal: friction estimate, {mode}, scale {scale:g}",
             os.path.join(folder, f"friction_estimate_{mode}_scale{_scale_tag(scale)}.png")))
     return written
+
+
+def write_loop_plots(setup, folder: str) -> list[str]:
+    """Bode of the loop at the plant input, |S| and |T|, Nyquist; both observer structures."""
+    import control
+    import numpy as np
+
+    from . import margins as mg
+    from .design import DesignSettings, design
+
+    os.makedirs(folder, exist_ok=True)
+    d = design(setup.model, DesignSettings.from_dict(setup.controller))
+    ts = d.sample_period
+    plant = mg.plant_system(setup.plant, ts, setup.plant.command_delay * ts
+                            / setup.plant.sample_period)
+    omega = mg.frequency_grid(ts)
+    hz = omega / (2 * np.pi)
+    loops = {name: control.frequency_response(
+        mg.loop_at_input(d, name == mg.STRUCTURES[0], plant), omega).complex
+        for name in mg.STRUCTURES}
+    written = []
+    fig, (ax_mag, ax_phase) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    for name, resp in loops.items():
+        ax_mag.semilogx(hz, 20 * np.log10(np.abs(resp)), label=name)
+        ax_phase.semilogx(hz, np.degrees(np.unwrap(np.angle(resp))), label=name)
+    ax_mag.axhline(0, color="0.5", linewidth=0.8)
+    ax_mag.set_ylabel("|L| (dB)")
+    ax_phase.set_ylabel("phase of L (deg)")
+    ax_phase.set_xlabel("frequency (Hz)")
+    for ax in (ax_mag, ax_phase):
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=8)
+    ax_mag.set_title("loop at the plant input, L = -K P")
+    fig.tight_layout()
+    written.append(os.path.join(folder, "loop_bode.png"))
+    fig.savefig(written[-1], dpi=110)
+    plt.close(fig)
+    fig, ax = plt.subplots(figsize=(8, 4))
+    for name, resp in loops.items():
+        ax.semilogx(hz, 20 * np.log10(np.abs(1 / (1 + resp))), label=f"|S|, {name}")
+        ax.semilogx(hz, 20 * np.log10(np.abs(resp / (1 + resp))), "--", label=f"|T|, {name}")
+    ax.axhline(20 * np.log10(2.0), color="0.5", linestyle=":", label="Ms = 2 (6 dB)")
+    written.append(_finish(fig, ax, "magnitude (dB)", "sensitivity and complementary "
+                           "sensitivity at the plant input",
+                           os.path.join(folder, "loop_sensitivity.png")))
+    fig, ax = plt.subplots(figsize=(6, 6))
+    for name, resp in loops.items():
+        ax.plot(resp.real, resp.imag, label=name, linewidth=1)
+        ax.plot(resp.real, -resp.imag, color="0.7", linewidth=0.5)
+    circle = np.exp(1j * np.linspace(0, 2 * np.pi, 200))
+    ax.plot(-1 + 0.5 * circle.real, 0.5 * circle.imag, ":", color="0.4", label="|1 + L| = 0.5")
+    ax.plot([-1], [0], "r+", markersize=12)
+    ax.set_xlim(-3, 1)
+    ax.set_ylim(-2, 2)
+    ax.set_aspect("equal")
+    ax.set_xlabel("Re L")
+    written.append(_finish(fig, ax, "Im L", "Nyquist (zoomed on -1)",
+                           os.path.join(folder, "loop_nyquist.png")))
+    return written

@@ -73,7 +73,7 @@ from . import compensation as comp
 from . import identify
 from .config import load_config, load_params
 from .controller import Controller
-from .design import Design, DesignSettings, _kalman_gain, _participation, design
+from .design import PREVIOUS_COMMAND, Design, DesignSettings, design, kalman_gain, participation
 from .friction_model import FrictionModel, FrictionModelParams
 from .reference import ReferenceSample
 
@@ -219,6 +219,7 @@ def plant_params(rig: RigParams) -> PlantParams:
         "amplifier.gain": rig.gain,
         "amplifier.saturation": rig.saturation,
         "amplifier.current_loop_time_constant": rig.current_loop_time_constant,
+        "amplifier.command_delay": 0.0,     # the rig's controller delays its output itself
         "motor.inertia": jm,
         "coupling.stiffness": w * w * mu,
         "coupling.damping": 2.0 * rig.coupling_damping_ratio * w * mu,
@@ -238,6 +239,8 @@ def plant_params(rig: RigParams) -> PlantParams:
         "tacho.gain": 1.0,
         "tacho.noise_std": 0.0,
         "tacho.offset": 0.0,
+        "tacho.adc_bits": 0,
+        "tacho.adc_range": 10.0,
         "encoder.resolution": rig.encoder_resolution,
     })
 
@@ -445,7 +448,7 @@ class RigidObserver:
 
     ``M q'' = F - x_d`` with an integrator disturbance ``x_d`` (N, opposing positive motion
     like our ``u_pd``); input the motor force ``F``, measurement ``q``. ``gain`` is the
-    current-estimator gain ``M = P C^T (C P C^T + R)^-1`` of ``design._kalman_gain``.
+    current-estimator gain ``M = P C^T (C P C^T + R)^-1`` of ``design.kalman_gain``.
     """
 
     Phi: np.ndarray
@@ -485,8 +488,8 @@ def design_rigid_observer(mass: float, sample_period: float, force_noise: float,
     disc = control.c2d(control.ss(a, b, c, np.zeros((1, 3))), sample_period, method="zoh")
     phi, gam = np.asarray(disc.A), np.asarray(disc.B)
     qn = np.diag([force_noise**2, disturbance_noise**2])
-    gain = _kalman_gain(phi, gam[:, 1:], c, qn, np.array([[encoder_noise**2]]))
-    poles, _, part = _participation(phi - phi @ gain @ c, 2)
+    gain = kalman_gain(phi, gam[:, 1:], c, qn, np.array([[encoder_noise**2]]))
+    poles, _, part = participation(phi - phi @ gain @ c, 2)
     z_d = poles[int(np.argmax(part))]
     return RigidObserver(Phi=phi, Gamma=gam[:, 0].copy(), C=c, gain=gain[:, 0].copy(),
                          poles=poles, disturbance_pole=float(abs(z_d)),
@@ -607,6 +610,7 @@ def lqg_design(rig: RigParams, flat: dict) -> Design:
     design to 6e-5 relative, so the warning is silenced here.
     """
     settings = {"sample_period": rig.sample_period,
+                "design_delay": flat["lqg.design_delay"],
                 "disturbance_bandwidth_scale": flat["lqg.disturbance_bandwidth_scale"]}
     for key, value in flat.items():
         if key.startswith(("lqg.lqr.", "lqg.lqe.")):
@@ -638,10 +642,10 @@ def run_lqg(rig: RigParams, data: RigData, d: Design, flat: dict, mode: str) -> 
     controller = Controller(d, _friction_model(rig, flat, d), mode)
     v_ref, a_ref, jerk = reference_derivatives(data.q_ref, ts)
     structure = comp.create(mode).select(bool(v_ref[0] != 0.0 or a_ref[0] != 0.0))
-    x0 = np.array([force0, q0, v0, q0, v0, float(rig.friction(v0))])
+    x0 = np.array([force0, q0, v0, q0, v0, float(rig.friction(v0)), 0.0])
     if structure.uses_friction_model:
         m_frs = controller.friction_model.evaluate(float(v_ref[0]), float(data.q_ref[0]) - q0)
-        x0 -= m_frs * structure.offset(d.N_d)
+        x0 -= m_frs * structure.offset(d.N_d, d.amp_gain)
     controller.observer.reset(x0)
     c_tacho = d.C[0]
     q_meas, u = np.empty(n), np.empty(n)
@@ -674,7 +678,9 @@ def lqg_metrics(data: RigData, run: dict) -> dict:
 def lqg_table(rig: RigParams, data: RigData, flat: dict, modes=comp.NAMES) -> dict:
     """Tracking errors of our LQG with each compensation mode on the simulated rig."""
     d = lqg_design(rig, flat)
-    closed = np.linalg.eigvals(d.Phi[:5, :5] - np.outer(d.Gamma[:5], d.K_p))
+    plant = [0, 1, 2, 3, 4, PREVIOUS_COMMAND]   # the state feedback's states
+    closed = np.linalg.eigvals(d.Phi[np.ix_(plant, plant)]
+                               - np.outer(d.Gamma[plant], d.feedback[plant]))
     slow = closed[np.abs(closed) > 1e-3]
     runs = {mode: run_lqg(rig, data, d, flat, mode) for mode in modes}
     return {

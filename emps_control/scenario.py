@@ -57,6 +57,8 @@ class Setup:
         if scale is not None:
             flat["disturbance_bandwidth_scale"] = scale
         if sample_period is not None:
+            # The same delay in samples at another rate, as the plant's (see run).
+            flat["design_delay"] = flat["design_delay"] * sample_period / flat["sample_period"]
             flat["sample_period"] = sample_period
         d = design(self.model, DesignSettings.from_dict(flat))
         fm = FrictionModel(FrictionModelParams.from_dict(flat), d.sample_period,
@@ -111,7 +113,11 @@ def run(plant: PlantParams, controller: Controller, profile: Profile, load_force
     """
     ts = controller.design.sample_period
     if abs(plant.sample_period - ts) > 1e-15:
-        plant = plant.replace(sample_period=ts, internal_step=ts / plant.internal_steps)
+        # The drive's timing scales with its sample period: the same internal steps per
+        # sample, the same delay in samples.
+        scale = ts / plant.sample_period
+        plant = plant.replace(**{"sample_period": ts, "internal_step": plant.internal_step * scale,
+                                 "amplifier.command_delay": plant.command_delay * scale})
     sim = PlantSimulator(plant)
     load_force = load_force or (lambda t: 0.0)
     n = int(round((profile.duration if duration is None else duration) / ts)) + 1

@@ -26,10 +26,13 @@ other side's endpoints had matched (DDS discovery is asynchronous), so the plant
 controller answer a repeated stamp with the same reference / command without stepping twice.
 Lockstep reproduces the offline ``scenario.run`` sample by sample.
 
-``realtime``: a steady-clock timer at the sample period steps the plant with zero-order hold
-on the latest command; a command whose stamp is not the latest sample's is counted late (it is
-still applied if newer than the held one), a sample stepped without its own command counts as
-a deadline miss. The command watchdog: after ``command_timeout`` (default 5 ms = 5 samples) of
+``realtime``: a steady-clock timer at the sample period steps the plant; at each tick the
+newest command that has arrived is latched (the drive's command register), and the simulator
+makes it act ``amplifier.command_delay`` after the sample it answers, so a command acts at a
+deterministic instant whenever it arrived before the tick. Realtime therefore needs a delay of
+at least one sample (the default). A command whose stamp is not the latest sample's is counted
+late (it is still latched if newer than the held one), a sample stepped without its own
+command counts as a deadline miss. The command watchdog: after ``command_timeout`` (default 5 ms = 5 samples) of
 wall time without a valid command the plant commands 0 V (zero motor torque), counts a trip in
 ``watchdog_trips`` and publishes ``plant_state`` at once; after a trip only a command that
 answers a sample at most ``command_timeout`` old is accepted again (a returning controller must
@@ -150,6 +153,9 @@ PARAMETERS = {
     "amplifier.saturation": Spec("Servo amplifier input range, +- (V)", 0.0, _BIG),
     "amplifier.current_loop_time_constant": Spec("First-order lag of the current loop (s)",
                                                  0.0, _BIG),
+    "amplifier.command_delay": Spec("Delay from a sample instant until the command computed "
+                                    "from it acts: whole internal steps, up to 4 samples (s)",
+                                    0.0, 1.0),
     "motor.inertia": Spec("Motor rotor inertia with tachometer (kg m^2)", 0.0, _BIG),
     "coupling.stiffness": Spec("Torsional stiffness of the motor-screw coupling (N m/rad)",
                                0.0, _BIG),
@@ -175,6 +181,8 @@ PARAMETERS = {
     "tacho.noise_std": Spec("White noise of the tacho voltage, standard deviation (V)", 0.0,
                             _BIG),
     "tacho.offset": Spec("Constant tacho offset (V)", -_BIG, _BIG),
+    "tacho.adc_bits": Spec("Bits of the tacho voltage converter, 0 = not quantised (-)", 0, 32),
+    "tacho.adc_range": Spec("Input range +- of the tacho converter (V)", 0.0, _BIG),
     "encoder.resolution": Spec("Encoder resolution at the carriage (m/count)", 0.0, _BIG),
 }
 PARAMETERS.update({
@@ -280,6 +288,13 @@ class PlantSimNode(Node):
         if self.timing_mode not in TIMING_MODES:
             raise PlantNodeError(f"timing_mode '{self.timing_mode}': choose one of "
                                  f"{', '.join(TIMING_MODES)}")
+        if self.timing_mode == "realtime" \
+                and self.params.command_delay < self.params.sample_period * (1 - 1e-9):
+            # A command is applied at the tick after the sample it answers: with less delay
+            # the simulation would apply it before it could have arrived.
+            raise PlantNodeError(
+                f"timing_mode realtime needs amplifier.command_delay >= sample_period "
+                f"({self.params.sample_period:g} s), got {self.params.command_delay:g} s")
         self.period_ns = round(self.params.sample_period * 1e9)
         if abs(self.period_ns * 1e-9 - self.params.sample_period) > 1e-15:
             raise PlantNodeError(f"sample_period {self.params.sample_period!r} s is not a "

@@ -13,6 +13,7 @@ _FIELDS = {
     "amplifier.gain": "amp_gain",
     "amplifier.saturation": "saturation",
     "amplifier.current_loop_time_constant": "current_time_constant",
+    "amplifier.command_delay": "command_delay",
     "motor.inertia": "motor_inertia",
     "coupling.stiffness": "stiffness",
     "coupling.damping": "damping",
@@ -32,20 +33,25 @@ _FIELDS = {
     "tacho.gain": "tacho_gain",
     "tacho.noise_std": "tacho_noise_std",
     "tacho.offset": "tacho_offset",
+    "tacho.adc_bits": "tacho_adc_bits",
+    "tacho.adc_range": "tacho_adc_range",
     "encoder.resolution": "encoder_resolution",
 }
 PARAMETER_NAMES = tuple(_FIELDS)
 _POSITIVE = (
     "sample_period", "internal_step", "amplifier.gain", "amplifier.saturation",
     "amplifier.current_loop_time_constant", "motor.inertia", "coupling.stiffness",
-    "screw.inertia", "screw.lead", "carriage.mass", "tacho.gain", "encoder.resolution",
+    "screw.inertia", "screw.lead", "carriage.mass", "tacho.gain", "tacho.adc_range",
+    "encoder.resolution",
 )
 _NON_NEGATIVE = (
     "coupling.damping", "friction.coulomb_pos", "friction.coulomb_neg", "friction.breakaway_pos",
     "friction.breakaway_neg", "friction.viscous", "friction.stribeck_velocity",
     "friction_wheel.coulomb", "friction_wheel.breakaway", "friction_wheel.viscous",
-    "tacho.noise_std",
+    "tacho.noise_std", "amplifier.command_delay",
 )
+MAX_DELAY_SAMPLES = 4   # a command delay beyond this is a broken drive, not a model of one
+_INTEGERS = {"seed": (0, 2**31 - 1), "tacho.adc_bits": (0, 32)}
 
 
 class PlantParamError(ValueError):
@@ -67,6 +73,7 @@ class PlantParams:
     amp_gain: float
     saturation: float
     current_time_constant: float
+    command_delay: float
     motor_inertia: float
     stiffness: float
     damping: float
@@ -86,6 +93,8 @@ class PlantParams:
     tacho_gain: float
     tacho_noise_std: float
     tacho_offset: float
+    tacho_adc_bits: int
+    tacho_adc_range: float
     encoder_resolution: float
 
     @classmethod
@@ -102,9 +111,11 @@ class PlantParams:
                 if not isinstance(value, bool):
                     raise PlantParamError(name, "must be a bool", value)
                 continue
-            if name == "seed":
-                if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-                    raise PlantParamError(name, "must be a non-negative integer", value)
+            if name in _INTEGERS:
+                low, high = _INTEGERS[name]
+                if isinstance(value, bool) or not isinstance(value, int) \
+                        or not low <= value <= high:
+                    raise PlantParamError(name, f"must be an integer in [{low}, {high}]", value)
                 continue
             if isinstance(value, bool) or not isinstance(value, (int, float)):
                 raise PlantParamError(name, "must be a number", value)
@@ -125,6 +136,13 @@ class PlantParams:
             raise PlantParamError(
                 "internal_step", f"must divide sample_period = {self.sample_period} s into a "
                 "whole number of steps", flat["internal_step"])
+        delay_steps = self.command_delay / self.internal_step
+        if self.command_delay > MAX_DELAY_SAMPLES * self.sample_period * (1 + 1e-9) \
+                or abs(delay_steps - round(delay_steps)) > 1e-9 * max(delay_steps, 1.0):
+            raise PlantParamError(
+                "amplifier.command_delay", f"must be a whole number of internal steps "
+                f"({self.internal_step} s) between 0 and {MAX_DELAY_SAMPLES} samples of "
+                f"{self.sample_period} s", flat["amplifier.command_delay"])
         for side in ("pos", "neg"):
             if getattr(self, f"breakaway_{side}") < getattr(self, f"coulomb_{side}"):
                 raise PlantParamError(
@@ -150,6 +168,16 @@ class PlantParams:
     def internal_steps(self) -> int:
         """Internal steps per sample period."""
         return int(round(self.sample_period / self.internal_step))
+
+    @property
+    def delay_steps(self) -> int:
+        """Internal steps from a sample instant until the command computed for it acts."""
+        return int(round(self.command_delay / self.internal_step))
+
+    @property
+    def tacho_adc_lsb(self) -> float:
+        """Voltage of one step of the tacho's converter (V; 0 = no quantisation)."""
+        return 2.0 * self.tacho_adc_range / 2**self.tacho_adc_bits if self.tacho_adc_bits else 0.0
 
     @property
     def gear_ratio(self) -> float:

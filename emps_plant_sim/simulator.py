@@ -6,10 +6,17 @@ matrix-exponential solution. A transition (screw velocity crossing zero, or the 
 a sticking screw reaching a break-away torque) is located inside its internal step with
 Brent's method on the exact solution, so the result converges as the internal step shrinks.
 While the screw sticks its rows of the state equation are zero: it stays exactly at rest.
+
+Computational delay: the command given for sample k acts from ``t_k + command_delay`` on (a
+whole number of internal steps) until the next command takes over, one sample later. With
+``command_delay = q Ts + r`` (``0 <= r < Ts``) a sample is two spans of internal steps: the
+command of sample ``k - q - 1`` for ``r``, then that of ``k - q``: the exact discretisation of
+the delayed zero-order hold.
 """
 
 from __future__ import annotations
 
+import collections
 import math
 from typing import NamedTuple
 
@@ -68,15 +75,17 @@ class _Mode:
         # The durations propagate() is asked for most (a whole internal step, and half of one
         # for the Stribeck midpoint), discretised once.
         self._cache = {step: (phi, gamma), step / 2: self._discretise(step / 2)}
-        # Stacked powers: state after k+1 internal steps = sx[k] @ x + sv[k] @ inputs.
-        self.sx = np.empty((steps, n, n))
-        self.sv = np.empty((steps, n, m))
+        # Stacked powers on [x, inputs]: rows 5k..5k+4 give the state after k+1 internal steps,
+        # so one product gives every internal state of a span.
+        sx = np.empty((steps, n, n))
+        sv = np.empty((steps, n, m))
         px, pv = phi.copy(), gamma.copy()
         for k in range(steps):
-            self.sx[k], self.sv[k] = px, pv
+            sx[k], sv[k] = px, pv
             px, pv = phi @ px, phi @ pv + gamma
-        # The same as one 2-D matrix on [x, inputs]: one product gives every internal state.
-        self.stack = np.concatenate([self.sx, self.sv], axis=2).reshape(steps * n, n + m)
+        self.stack = np.concatenate([sx, sv], axis=2).reshape(steps * n, n + m)
+        # Per span length: the no-event fast path's matrix (see PlantSimulator._fast_matrix).
+        self.fast: dict[int, np.ndarray] = {}
 
     def _discretise(self, duration: float):
         n = self.states
@@ -104,26 +113,42 @@ class PlantSimulator:
         self._slip = _Mode(*mechanics_matrices(params, viscous=friction.viscous), self._h, self._n)
         self._stick = _Mode(*mechanics_matrices(params, load_locked=True), self._h, self._n)
         self._i = params.gear_ratio
-        # No-event fast path: one product on [x, inputs] gives the event value at the end of
-        # every internal step (screw velocity while sliding; coupling torque, load force aside,
-        # while sticking) and the state at the end of the sample.
-        slip, stick = self._slip.stack, self._stick.stack
-        c, d = params.stiffness, params.damping
-        self._slip.fast = np.vstack([slip[4::5], slip[-5:]])
-        self._stick.fast = np.vstack([c * (stick[1::5] - stick[3::5])
-                                      + d * (stick[2::5] - stick[4::5]), stick[-5:]])
+        # The sample's two spans (see the module docstring); empty ones are skipped.
+        whole, rest = divmod(params.delay_steps, self._n)
+        self._history_length = whole + 2
+        self._spans = tuple((index, steps) for index, steps in ((0, rest), (1, self._n - rest))
+                            if steps)
+        for _, steps in self._spans:
+            for mode in (self._slip, self._stick):
+                mode.fast[steps] = self._fast_matrix(mode, steps)
         self._fast_operand = np.zeros(7)
         self.reset()
 
+    def _fast_matrix(self, mode: _Mode, steps: int) -> np.ndarray:
+        """One product on [x, inputs] for a span of ``steps`` internal steps without events.
+
+        Gives the event value at the end of each internal step (screw velocity while sliding;
+        coupling torque, load force aside, while sticking) and the state at the span's end.
+        """
+        rows = mode.stack[:5 * steps]
+        end = rows[-5:]
+        if mode is self._slip:
+            return np.vstack([rows[4::5], end])
+        c, d = self.params.stiffness, self.params.damping
+        return np.vstack([c * (rows[1::5] - rows[3::5]) + d * (rows[2::5] - rows[4::5]), end])
+
     # ------------------------------------------------------------------------- state
     def reset(self) -> None:
-        """Carriage at rest at x = 0, sticking, no load force, noise generator re-seeded."""
+        """Carriage at rest at x = 0, sticking, 0 V acting, noise generator re-seeded."""
         self.x = np.zeros(5)
         self.mode = STICK
         self.direction = 0
         self.samples = 0
         self.load_force = 0.0
         self.u_applied = 0.0
+        # Commands of the last samples, oldest first: u_{k-q-1} ... u_k (0 V before the start).
+        self._commands = collections.deque([0.0] * self._history_length,
+                                           maxlen=self._history_length)
         self._rng = np.random.default_rng(self._seed)
         self._measurement = self._measure()
 
@@ -154,23 +179,34 @@ class PlantSimulator:
 
     # ------------------------------------------------------------------------- stepping
     def step(self, u_servo: float) -> None:
-        """Advance one sample period with ``u_servo`` (V) held, clipped to the amplifier range."""
+        """Advance one sample period with the command ``u_servo`` (V) computed for it.
+
+        The command is clipped to the amplifier range (:attr:`u_applied`) and acts from
+        ``command_delay`` after the sample instant on; until then earlier commands act.
+        """
         sat = self.params.saturation
         u = min(max(float(u_servo), -sat), sat)
         if not math.isfinite(u):
             raise ValueError(f"u_servo must be finite, got {u_servo!r}")
+        commands = self._commands
+        commands.append(u)
+        for index, steps in self._spans:
+            self._advance(commands[index], steps)
         self.u_applied = u
-        if not self._no_event_sample(u):
-            self._step_with_events(u)
         self.samples += 1
         self._measurement = self._measure()
 
-    def _no_event_sample(self, u: float) -> bool:
-        """Advance a whole sample if no internal step ends outside the current mode.
+    def _advance(self, u: float, steps: int) -> None:
+        """Advance ``steps`` internal steps with the voltage ``u`` acting."""
+        if not self._no_event_span(u, steps):
+            self._span_with_events(u, steps)
 
-        All but a few samples around each stick/slip transition take this path, so it is
+    def _no_event_span(self, u: float, steps: int) -> bool:
+        """Advance a span if none of its internal steps ends outside the current mode.
+
+        All but a few spans around each stick/slip transition take this path, so it is
         written for speed: the inputs of :meth:`_inputs` inline, one product, and Python
-        ``min``/``max`` on the 10 event values (a numpy reduction costs more than the product).
+        ``min``/``max`` on the event values (a numpy reduction costs more than the product).
         Leaves the state alone when it returns False.
         """
         x = self.x
@@ -187,20 +223,20 @@ class PlantSimulator:
         z[:5] = x
         z[5] = u
         z[6] = load
-        values = mode.fast.dot(z)
-        events = values[:self._n].tolist()
+        values = mode.fast[steps].dot(z)
+        events = values[:steps].tolist()
         if self.mode == SLIP:
             ok = min(events) > 0.0 if self.direction > 0 else max(events) < 0.0
         else:   # sticking: the net torque is the coupling torque (the events) less ``load``
             ok = (max(events) - load <= self.friction.breakaway_pos
                   and min(events) - load >= self.friction.breakaway_neg)
         if ok:
-            self.x = values[self._n:]
+            self.x = values[steps:]
         return ok
 
-    def _step_with_events(self, u: float) -> None:
-        """Advance one sample in which the mode changes (or Stribeck friction acts)."""
-        remaining = self._n
+    def _span_with_events(self, u: float, steps: int) -> None:
+        """Advance a span in which the mode changes (or Stribeck friction acts)."""
+        remaining = steps
         while remaining:
             if self.mode == SLIP and self.friction.stribeck_active(self.x[4]):
                 self._internal_step(u)   # friction varies with velocity: one step at a time
@@ -316,6 +352,10 @@ class PlantSimulator:
         noise = self._rng.normal(0.0, p.tacho_noise_std) if p.tacho_noise_std > 0 else 0.0
         _, _, velocity, screw_angle, _ = self.x.tolist()   # floats: cheaper arithmetic
         tacho = p.tacho_gain * velocity + p.tacho_offset + noise
+        lsb = p.tacho_adc_lsb
+        if lsb:     # the drive's converter: nearest step, clipped to its input range
+            tacho = min(max(math.floor(tacho / lsb + 0.5) * lsb, -p.tacho_adc_range),
+                        p.tacho_adc_range)
         # Round to the nearest count: the quantisation error is symmetric, +-half a count.
         counts = math.floor(self._i * screw_angle / p.encoder_resolution + 0.5)
         return Measurement(tacho / p.tacho_gain, counts * p.encoder_resolution, counts, tacho)

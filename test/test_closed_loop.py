@@ -232,7 +232,7 @@ class _PlainController:
         probe = setup.build_controller(mode)          # its design and a friction model of its own
         self.d, self.fm = probe.design, probe.friction_model
         self.strategy = compensation.create(mode)
-        self.structure, self.m_frs, self.augmented, self.x = None, 0.0, True, np.zeros(6)
+        self.structure, self.m_frs, self.augmented, self.x = None, 0.0, True, np.zeros(7)
         self.f_d = 0.0
 
     def step(self, motor_velocity, carriage_position, ref):
@@ -251,16 +251,18 @@ class _PlainController:
         previous, self.structure, self.augmented = self.structure, structure, structure.augmented
         if previous is not None and previous.name != structure.name:
             if structure.augmented:
-                old = previous.offset(d.N_d) if previous.augmented else np.zeros(6)
+                old = previous.offset(d.N_d, d.amp_gain) if previous.augmented else np.zeros(7)
                 m_ref = self.m_frs if previous.uses_friction_model else m_frs
-                x = x + m_ref * (old - structure.offset(d.N_d))
+                x = x + m_ref * (old - structure.offset(d.N_d, d.amp_gain))
             else:
                 x[5] = 0.0
         self.m_frs = m_frs
         if structure.uses_friction_model and measured:
             self.fm.adapt_step(ref.velocity, x[5])
         law = structure.law(x[5], m_frs, float(d.K_d), d.amp_gain)
-        u = d.K_r @ np.array(ref) - d.K_p @ x[:5] + law.u_disturbance + law.u_feedforward
+        # x[6]: the previous command, which acts for the computational delay.
+        u = (d.K_r @ np.array(ref) - d.K_p @ x[:5] - d.K_u * x[6] + law.u_disturbance
+             + law.u_feedforward)
         self.x, self.f_d = x, law.f_d
         return min(max(u, -d.saturation), d.saturation), x[5]
 

@@ -27,6 +27,7 @@ EXECUTABLES = {
     "controller": "emps_control.nodes.controller_node:main",
     "recorder": "emps_control.nodes.recorder_node:main",
     "emps_evaluate": "emps_control.evaluate:main",
+    "emps_design_report": "emps_control.design_report:main",
     "emps_demo": "emps_control.demo:main",
     "emps_identify": "emps_control.identify:main",
     "emps_rig_replay": "emps_control.rig:main",

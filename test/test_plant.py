@@ -141,17 +141,31 @@ def test_simulator_resonance_peak_matches_linear_model(params):
     assert abs(coarse[np.argmin(np.abs(motor))] - antiresonance) < 0.5
 
 
-def test_frictionless_simulator_is_the_exact_discretisation_of_the_linear_model(params):
-    """Without friction the plant is eq. (A1) with zero-order-held inputs, to round-off.
+@pytest.mark.parametrize("delay_steps", [0, 3, 10, 13, 20])
+def test_frictionless_simulator_is_the_exact_discretisation_of_the_linear_model(params,
+                                                                                delay_steps):
+    """Without friction the plant is eq. (A1) with a delayed zero-order hold, to round-off.
 
     This ties the simulator's mechanics to the model the controller is designed on,
-    including ``B_pd`` with the load force as ``u_pd = F_l * i``.
+    including ``B_pd`` with the load force as ``u_pd = F_l * i`` and the command delay: over
+    each sample the previous command acts for ``command_delay``, then the new one (0, 0.3 ms
+    a whole sample, 1.3 and 2 samples).
     """
     q = params.replace(**FRICTIONLESS)
+    q = q.replace(**{"amplifier.command_delay": delay_steps * q.internal_step})
     lm = linear_model(q)
     b = np.hstack([lm.B_pc, lm.B_pd])
-    phi, gamma, *_ = scipy.signal.cont2discrete(
-        (lm.A_p, b, np.eye(5), np.zeros((5, 2))), q.sample_period)
+
+    def zoh(duration):
+        if duration == 0:
+            return np.eye(5), np.zeros((5, 2))
+        phi, gamma, *_ = scipy.signal.cont2discrete(
+            (lm.A_p, b, np.eye(5), np.zeros((5, 2))), duration)
+        return phi, gamma
+
+    whole, rest = divmod(delay_steps, q.internal_steps)
+    phi_first, gamma_first = zoh(rest * q.internal_step)
+    phi_rest, gamma_rest = zoh(q.sample_period - rest * q.internal_step)
     rng = np.random.default_rng(1)
     n = 2000
     u = rng.uniform(-3.0, 3.0, n)
@@ -162,12 +176,22 @@ def test_frictionless_simulator_is_the_exact_discretisation_of_the_linear_model(
     for k in range(n):
         sim.load_force = load[k]
         sim.step(u[k])
-        x = phi @ x + gamma @ np.array([u[k], load[k] * q.gear_ratio])
+        first = u[k - whole - 1] if k >= whole + 1 else 0.0
+        second = u[k - whole] if k >= whole else 0.0
+        x = phi_first @ x + gamma_first @ np.array([first, load[k] * q.gear_ratio])
+        x = phi_rest @ x + gamma_rest @ np.array([second, load[k] * q.gear_ratio])
         sim_states.append(sim.x.copy())
         model_states.append(x)
     sim_states, model_states = np.array(sim_states), np.array(model_states)
     scale = np.max(np.abs(model_states), axis=0)
     assert np.all(np.abs(sim_states - model_states) <= 1e-9 * scale)
+
+
+def test_command_delay_must_be_whole_internal_steps_within_bounds(params):
+    """A delay beyond 4 samples or between internal steps is refused, naming the parameter."""
+    for bad in (params.sample_period * 4.5, params.internal_step * 0.5, -1e-4):
+        with pytest.raises(PlantParamError, match="amplifier.command_delay"):
+            params.replace(**{"amplifier.command_delay": bad})
 
 
 # ============================================================================ friction
@@ -399,8 +423,27 @@ def test_mechanical_energy_decays_without_input(params, viscous):
 
 
 # ============================================================================ sensors
+def test_tacho_converter_quantises_to_its_steps_and_clips_to_its_range(params):
+    """With ``adc_bits`` the tacho voltage is the nearest converter step, within +-range."""
+    q = params.replace(**{"tacho.noise_std": 0.0, "tacho.adc_bits": 12, "tacho.adc_range": 0.5})
+    lsb = q.tacho_adc_lsb
+    assert lsb == pytest.approx(1.0 / 4096)
+    run = _run(PlantSimulator(q), _manoeuvre(3.0, 0.2))
+    ideal = q.tacho_gain * run["motor_velocity"]
+    steps = run["tacho"] / lsb
+    inside = np.abs(ideal) < q.tacho_adc_range - lsb
+    assert np.all(np.abs(steps - np.round(steps)) < 1e-9)
+    assert np.all(np.abs(run["tacho"][inside] - ideal[inside]) <= lsb / 2 * (1 + 1e-9))
+    assert np.max(np.abs(ideal)) > q.tacho_adc_range      # the manoeuvre overdrives it ...
+    assert np.max(np.abs(run["tacho"])) == pytest.approx(q.tacho_adc_range)   # ... clipped
+
+
+IDEAL_TACHO = {"tacho.noise_std": 0.0, "tacho.adc_bits": 0}
+
+
 def test_noise_free_measurements_are_what_the_state_implies(params):
     """Tacho velocity equals omega_m; encoder counts are x / resolution rounded to nearest."""
+    params = params.replace(**IDEAL_TACHO)
     run = _run(PlantSimulator(params), _manoeuvre(1.0, 0.2))
     np.testing.assert_allclose(run["measured_velocity"], run["motor_velocity"],
                                rtol=1e-12, atol=1e-12)
@@ -425,7 +468,7 @@ def test_encoder_counts_and_position_of_a_measurement(params):
 
 def test_tacho_offset_appears_in_the_measured_velocity(params):
     """An offset voltage shifts the measured velocity by offset / gain."""
-    q = params.replace(**{"tacho.offset": 0.05})
+    q = params.replace(**IDEAL_TACHO, **{"tacho.offset": 0.05})
     run = _run(PlantSimulator(q), _manoeuvre(0.5, 0.1))
     np.testing.assert_allclose(run["measured_velocity"],
                                run["motor_velocity"] + 0.05 / q.tacho_gain, rtol=1e-12,
@@ -435,7 +478,7 @@ def test_tacho_offset_appears_in_the_measured_velocity(params):
 def test_tacho_noise_has_the_configured_std_and_is_seeded(params):
     """Noise std matches ``tacho.noise_std``; the same seed repeats it, another does not."""
     std = 0.01
-    q = params.replace(**{"tacho.noise_std": std, "tacho.offset": 0.002})
+    q = params.replace(**{"tacho.noise_std": std, "tacho.offset": 0.002, "tacho.adc_bits": 0})
     n = 20000
     run = _run(PlantSimulator(q, seed=3), np.zeros(n))       # carriage at rest
     noise = run["tacho"] - q.tacho_offset

@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 
 from emps_control import launching, scenario
+from emps_control.design_report import observer_poles
 
 BIN = pathlib.Path(sys.executable).parent
 TS_NS = 1_000_000
@@ -106,12 +107,13 @@ def test_saturation_does_not_wind_up_the_disturbance_estimate(setup):
     assert np.mean(np.abs(u[block]) >= 10.0 - 1e-9) > 0.8       # it really saturates
     assert np.max(x_ed) <= 1.02 * np.max(true[block])            # no windup beyond the truth
     assert abs(x_ed[block][-1] - true[block][-1]) < 0.05 * np.max(true[block])
-    # Once the estimate has followed the load step (20 ms, ~5 time constants of the ~38 Hz
-    # disturbance mode: e^-5 < 1 % of the step left) it stays on the truth while saturated.
-    tau = 1.0 / (2 * math.pi * setup.build_controller("linear").design
-                 .disturbance_bandwidth_hz())
-    settled = (t >= 0.05 + 20e-3) & (t < 0.15)
-    assert 20e-3 > 4.5 * tau
+    # Once the estimate has followed the load step it stays on the truth while saturated:
+    # after three time constants of the observer's slowest mode (e^-3 = 5 % of the step left;
+    # the loop-transfer-recovery tuning leaves a ~7 Hz mode between position and disturbance).
+    slowest = max(abs(p) for p in observer_poles(setup.build_controller("linear").design, True))
+    tau = -setup.plant.sample_period / math.log(slowest)
+    settled = (t >= 0.05 + 3 * tau) & (t < 0.15)
+    assert np.count_nonzero(settled) >= 10
     tracking = np.max(np.abs(x_ed - true)[settled])
     windup_tracking = np.max(np.abs(windup["x_ed"] - true)[settled])
     after = t >= 0.15
@@ -119,11 +121,12 @@ def test_saturation_does_not_wind_up_the_disturbance_estimate(setup):
     overshoot = max(0.0, -np.min(data["error"][after]) * np.sign(data["error"][block][-1]))
     print(f"saturated block: excursion {excursion * 1e3:.2f} mm, overshoot after release "
           f"{overshoot * 1e3:.2f} mm, x_ed max {np.max(x_ed):.4f} vs true "
-          f"{np.max(true[block]):.4f} N m, |x_ed - true| after 20 ms <= {tracking:.4f} N m "
+          f"{np.max(true[block]):.4f} N m, |x_ed - true| after {3 * tau * 1e3:.0f} ms <= "
+          f"{tracking:.4f} N m "
           f"({tracking / np.max(true[block]):.2%}); observer told the unclamped command: "
           f"|x_ed - true| up to {windup_tracking:.3g} N m, final error "
           f"{windup['error'][-1] * 1e3:.2f} mm")
-    assert tracking < 0.02 * np.max(true[block])
+    assert tracking < 0.05 * np.max(true[block])
     assert overshoot < 0.5 * excursion
     assert abs(data["error"][-1]) <= 2 * setup.plant.encoder_resolution
     # The windup case fails that by orders of magnitude: the estimate runs away (it takes

@@ -348,7 +348,10 @@ def test_lockstep_equals_offline(nodes, ros_node, spin_until, name, compensation
     setup = scenario.Setup.load()
     got = scenario.metrics(name, setup.profile(name), ros, setup.plant.encoder_resolution)
     for key, want in off["metrics"].items():
-        assert abs(got[key] - want) <= 0.01 * abs(want) + 1e-9, (key, got[key], want)
+        if want is None:        # e.g. a settle time the run never reached
+            assert got[key] is None, (key, got[key], want)
+        else:
+            assert abs(got[key] - want) <= 0.01 * abs(want) + 1e-9, (key, got[key], want)
     assert spin_until(ros_node, lambda: drive.plant_state is not None
                       and int(drive.plant_state["samples"]) >= n, 5.0)
     assert drive.plant_state["lockstep_misses"] == "0", drive.plant_state
@@ -575,6 +578,14 @@ def test_bad_startup_parameters_exit_with_reason(nodes):
     for name, process in procs.items():
         assert process.wait(READY_TIMEOUT) == 1, process.log_text()
         assert cases[name][1] in process.log_text(), process.log_text()
+
+
+def test_realtime_plant_refuses_a_command_delay_below_one_sample(nodes):
+    """Realtime latches a command at the tick after its sample: less delay would be acausal."""
+    process = nodes.start("plant_sim", launching.ros_args(params={
+        "timing_mode": "realtime", "amplifier.command_delay": 0.0005}))
+    assert process.wait(READY_TIMEOUT) == 1, process.log_text()
+    assert "needs amplifier.command_delay >= sample_period" in process.log_text()
 
 
 @pytest.mark.slow

@@ -31,7 +31,7 @@ Parameters (``controller`` section of ``config/controller.yaml``, defaults read 
 observer state (``Controller.set_design``; the ~30 ms redesign blocks one sample);
 ``friction_model.*`` update the friction model (``ms_*_init`` apply at the next
 ``~/reset_friction_model``; ``enable`` / ``adapt`` are the model's inputs, also set by the
-services); ``sample_period``, ``design_model_file``, ``lqr.*``, ``lqe.*`` and
+services); ``sample_period``, ``design_delay``, ``design_model_file``, ``lqr.*``, ``lqe.*`` and
 ``friction_model.adaptation_time_constant`` are read-only. Bad values are rejected with the
 core's reason and the value stays as it was.
 
@@ -103,6 +103,8 @@ def _lqe(what: str) -> Spec:
 
 PARAMETERS = {
     "sample_period": Spec("Controller sample period; must equal the plant's (s)", 1e-6, 1.0),
+    "design_delay": Spec("Computational delay the design models: the command computed at a "
+                         "sample acts this much later, at most one sample (s)", 0.0, 1.0),
     "compensation": Spec("Friction compensation strategy; switches bumplessly at the next "
                          "sample (-)", read_only=False,
                          constraints="one of: " + ", ".join(comp.NAMES)),
