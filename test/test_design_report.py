@@ -1,0 +1,144 @@
+"""The delay-aware design and its robustness figures: what emps_design_report prints is true.
+
+The margins are checked against what they promise, by closing the loop: one more whole sample
+of delay than the delay margin destabilises it, one less does not; the loop gain scaled just
+inside a gain margin is stable, just outside unstable. The shipped design meets the goals of
+issue #11 for both observer structures (pinned at the goals, not at today's values).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+import control
+import numpy as np
+import pytest
+
+from emps_control import margins as mg
+from emps_control.design import DesignSettings, design
+from emps_control.design_report import main, report
+from emps_control.scenario import Setup
+
+
+@pytest.fixture(scope="module")
+def setup():
+    """Load the default configuration once."""
+    return Setup.load()
+
+
+@pytest.fixture(scope="module")
+def result(setup):
+    """The report of the shipped configuration."""
+    return report(setup)
+
+
+@pytest.fixture(scope="module")
+def loops(setup):
+    """Return the design, the nominal plant and each structure's loop at the plant input."""
+    d = design(setup.model, DesignSettings.from_dict(setup.controller))
+    plant = mg.plant_system(setup.plant, d.sample_period, setup.plant.command_delay)
+    return d, plant, {name: mg.loop_at_input(d, name == mg.STRUCTURES[0], plant)
+                      for name in mg.STRUCTURES}
+
+
+def _radius(loop) -> float:
+    return float(np.max(np.abs(np.linalg.eigvals(control.feedback(loop, 1).A))))
+
+
+@pytest.mark.parametrize("structure", mg.STRUCTURES)
+def test_shipped_design_meets_the_robustness_goals(result, structure):
+    """Delay margin >= 1 sample beyond the modelled one, GM >= 6 dB both ways, PM >= 40 deg,
+    Ms <= 2, with the plant's delay equal to the design's (one sample)."""
+    s = result["structures"][structure]
+    assert result["design_delay_s"] == result["plant_delay_s"] == result["sample_period_s"]
+    assert s["stable"]
+    assert s["delay_margin_samples"] >= 1.0
+    assert s["gain_margin_low_db"] >= 6.0 and s["gain_margin_high_db"] >= 6.0
+    assert s["phase_margin_deg"] >= 40.0
+    assert s["sensitivity_peak"] <= 2.0
+    assert s["goals_missed"] == []
+    # One more sample of delay than designed for: still stable.
+    assert s["one_more_sample_spectral_radius"] < 1.0
+
+
+@pytest.mark.parametrize("structure", mg.STRUCTURES)
+def test_loop_stays_stable_while_the_screw_sticks(result, structure):
+    """Stuck screw: no pole outside the unit circle (1.0 is the disturbance integrator)."""
+    assert result["structures"][structure]["sticking_spectral_radius"] <= 1.0 + 1e-9
+
+
+@pytest.mark.parametrize("structure", mg.STRUCTURES)
+def test_delay_margin_is_the_delay_that_destabilises(loops, structure):
+    """floor(margin) more samples of delay keep the loop stable, ceil(margin) do not."""
+    _, plant, loop = loops
+    figures = mg.margins(loop[structure])
+    dm = figures.delay_margin_samples
+    assert 1.0 <= dm < 6.0, dm
+    d = loops[0]
+    augmented = structure == mg.STRUCTURES[0]
+    stable = _radius(mg.loop_at_input(d, augmented, mg.extra_delay(plant, math.floor(dm))))
+    unstable = _radius(mg.loop_at_input(d, augmented, mg.extra_delay(plant, math.ceil(dm))))
+    assert stable < 1.0 < unstable, (dm, stable, unstable)
+
+
+@pytest.mark.parametrize("structure", mg.STRUCTURES)
+def test_gain_margins_bound_the_stable_loop_gains(loops, structure):
+    """A loop gain just inside either margin is stable, just outside it is not."""
+    loop = loops[2][structure]
+    figures = mg.margins(loop)
+    high = 10 ** (figures.gain_margin_high_db / 20)
+    assert _radius(loop * (0.97 * high)) < 1.0 < _radius(loop * (1.03 * high))
+    if math.isfinite(figures.gain_margin_low_db):
+        low = 10 ** (-figures.gain_margin_low_db / 20)
+        assert _radius(loop * (1.03 * low)) < 1.0 < _radius(loop * (0.97 * low))
+
+
+def test_sensitivity_peak_is_the_nearest_approach_to_minus_one(loops):
+    """Ms = 1 / min |1 + L| over the unit circle, evaluated independently of python-control."""
+    d, _, loop = loops
+    system = loop[mg.STRUCTURES[0]]
+    a, b, c, dd = (np.asarray(m) for m in (system.A, system.B, system.C, system.D))
+    omega = np.linspace(1e-3, math.pi / d.sample_period * 0.9999, 40000)
+    z = np.exp(1j * omega * d.sample_period)
+    eye = np.eye(a.shape[0])
+    response = np.array([(c @ np.linalg.solve(zi * eye - a, b) + dd)[0, 0] for zi in z])
+    assert mg.margins(system).sensitivity_peak == pytest.approx(
+        1 / np.min(np.abs(1 + response)), rel=2e-3)
+
+
+def test_delay_unaware_design_misses_the_goals(setup):
+    """The same weights designed for no delay, on the plant with one: the margins collapse.
+
+    This is why the design models the delay (and what the issue measured on the old main).
+    """
+    flat = dict(setup.controller, design_delay=0.0)
+    d = design(setup.model, DesignSettings.from_dict(flat))
+    figures = mg.structure_margins(d, setup.plant, setup.plant.command_delay)
+    assert any(mg.goals_missed(f) for f in figures.values())
+
+
+def test_cli_writes_json_and_plots(tmp_path, capsys):
+    """--json holds the documented keys; --plots writes the Bode, |S|/|T| and Nyquist PNGs."""
+    out = tmp_path / "design.json"
+    assert main(["--json", str(out), "--plots", str(tmp_path / "plots")]) == 0
+    printed = capsys.readouterr()
+    assert "delay margin" in printed.out and "K_d*K_amp" in printed.out
+    data = json.loads(out.read_text())
+    for name in mg.STRUCTURES:
+        s = data["structures"][name]
+        for key in ("delay_margin_samples", "gain_margin_low_db", "gain_margin_high_db",
+                    "phase_margin_deg", "sensitivity_peak", "observer_poles"):
+            assert key in s, key
+    assert {"K_p", "K_u", "K_r", "K_d", "K_d_times_K_amp"} <= set(data["gains"])
+    assert data["disturbance_mode"]["bandwidth_hz"] > 0
+    for png in ("loop_bode.png", "loop_sensitivity.png", "loop_nyquist.png"):
+        assert (tmp_path / "plots" / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_cli_reports_a_bad_parameter_file(tmp_path, capsys):
+    """An unknown parameter in --params: exit code 2 and the reason, no traceback."""
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("controller:\n  ros__parameters:\n    no_such_thing: 1\n")
+    assert main(["--params", str(bad)]) == 2
+    assert "no_such_thing" in capsys.readouterr().err
