@@ -11,6 +11,8 @@ import json
 import sys
 import time
 
+import numpy as np
+
 from . import compensation
 from .friction_model import FrictionModelError
 from .reference import ReferenceParamError
@@ -31,39 +33,63 @@ def adapt(setup: Setup, controller, cycles: int, sample_period=None) -> None:
     fm.adapt = adapt_before
 
 
+def _mean_and_spread(per_seed: list[dict]) -> tuple[dict, dict]:
+    """Mean and standard deviation of each metric over the noise seeds.
+
+    A settle time some seeds never reach has no mean: it is None when any seed is None.
+    """
+    mean, spread = {}, {}
+    for key in per_seed[0]:
+        values = [m[key] for m in per_seed]
+        if any(v is None for v in values):
+            mean[key] = spread[key] = None
+        else:
+            mean[key], spread[key] = float(np.mean(values)), float(np.std(values))
+    return mean, spread
+
+
 def evaluate(setup: Setup, scenarios, modes, scales, adapt_cycles=0, sample_period=None,
-             progress=None):
-    """Run every combination; returns ``(runs, traces)`` with traces keyed like the runs."""
+             progress=None, seeds=(0,)):
+    """Run every combination for each noise seed of the plant's sensors.
+
+    Returns ``(runs, traces)``: each run holds the metrics' mean and spread over the seeds
+    (and each seed's); the traces, keyed like the runs, are the first seed's.
+    """
     runs, traces, learned = [], {}, {}
     combos = [(sc, m, s) for s in scales for sc in scenarios for m in modes]
     for index, (scenario, mode, scale) in enumerate(combos, 1):
         started = time.perf_counter()
-        controller = setup.build_controller(mode, scale, sample_period)
         if scale not in learned:
             # The learning phase runs the paper's figure-13 structure (injected), once per scale.
             learner = setup.build_controller("injected", scale, sample_period)
             adapt(setup, learner, adapt_cycles, sample_period)
             learned[scale] = (learner.friction_model.ms_pos, learner.friction_model.ms_neg)
-        fm = controller.friction_model
-        fm.ms_pos, fm.ms_neg = learned[scale]
         profile = setup.profile(scenario, sample_period)
-        data = run(setup.plant, controller, profile, load_force_of(scenario))
+        per_seed = []
+        for seed in seeds:
+            controller = setup.build_controller(mode, scale, sample_period)
+            fm = controller.friction_model
+            fm.ms_pos, fm.ms_neg = learned[scale]
+            data = run(setup.plant.replace(seed=seed), controller, profile,
+                       load_force_of(scenario))
+            per_seed.append(metrics(scenario, profile, data, setup.plant.encoder_resolution))
+            traces.setdefault((scenario, mode, scale), (profile, data))
+        mean, spread = _mean_and_spread(per_seed)
         result = {"scenario": scenario, "mode": mode, "disturbance_bandwidth_scale": scale,
                   "sample_period_s": controller.design.sample_period,
                   "adapt_cycles": adapt_cycles,
-                  "ms_pos_nm": fm.ms_pos, "ms_neg_nm": fm.ms_neg,
-                  "metrics": metrics(scenario, profile, data, setup.plant.encoder_resolution)}
+                  "ms_pos_nm": fm.ms_pos, "ms_neg_nm": fm.ms_neg, "seeds": list(seeds),
+                  "metrics": mean, "metrics_spread": spread, "metrics_by_seed": per_seed}
         runs.append(result)
-        traces[(scenario, mode, scale)] = (profile, data)
         if progress:
             progress(f"[{index}/{len(combos)}] {scenario} {mode} scale {scale}: "
-                     f"peak {result['metrics']['peak_error_um']:.2f} um "
+                     f"peak {mean['peak_error_um']:.2f} um over {len(seeds)} seed(s) "
                      f"({time.perf_counter() - started:.2f} s)")
     return runs, traces
 
 
 def format_table(runs) -> str:
-    """Metrics as a fixed-width table."""
+    """Metrics as a fixed-width table: mean, and +- the spread over the seeds where > 1."""
     cols = ("peak_error_um", "iae_um_ms", "rms_error_um", "settle_time_ms", "residual_um",
             "final_error_um", "max_abs_u_servo_v")
     head = f"{'scenario':<15}{'mode':<12}{'scale':>6}" + "".join(f"{c:>19}" for c in cols)
@@ -71,8 +97,10 @@ def format_table(runs) -> str:
     for r in runs:
         cells = []
         for c in cols:
-            v = r["metrics"][c]
-            cells.append(f"{'never':>19}" if v is None else f"{v:>19.2f}")
+            v, spread = r["metrics"][c], r["metrics_spread"][c]
+            text = ("never" if v is None else f"{v:.2f}" if len(r["seeds"]) == 1
+                    else f"{v:.2f}+-{spread:.2f}")
+            cells.append(f"{text:>19}")
         lines.append(f"{r['scenario']:<15}{r['mode']:<12}{r['disturbance_bandwidth_scale']:>6.2f}"
                      + "".join(cells))
     return "\n".join(lines)
@@ -104,6 +132,14 @@ def main(argv=None) -> int:
     parser.add_argument("--adapt-cycles", type=int, default=0,
                         help="back-and-forth motions with adaptation before each run")
     parser.add_argument("--sample-period", type=float, help="controller sample period (s)")
+    parser.add_argument("--seeds", type=int, default=5,
+                        help="noise seeds of the plant's tacho per run (default 5; metrics "
+                             "are their mean and spread)")
+    parser.add_argument("--plant-delay", type=float,
+                        help="the simulated plant's command delay (s), apart from the design's "
+                             "design_delay (a mismatch study)")
+    parser.add_argument("--ideal-sensors", action="store_true",
+                        help="simulate the plant without tacho noise and quantisation")
     parser.add_argument("--json", help="write the results as JSON to this file")
     parser.add_argument("--plots", help="write the paper's figures as PNGs to this folder")
     args = parser.parse_args(argv)
@@ -111,8 +147,19 @@ def main(argv=None) -> int:
     modes = _choices(args.mode, compensation.NAMES, "mode")
     if args.adapt_cycles < 0:
         parser.error("--adapt-cycles must be >= 0")
+    if args.seeds < 1:
+        parser.error("--seeds must be >= 1")
     try:
         setup = Setup.load(args.params, args.plant_params)
+        changes = {}
+        if args.plant_delay is not None:
+            changes["amplifier.command_delay"] = args.plant_delay
+        if args.ideal_sensors:
+            changes.update({"tacho.noise_std": 0.0, "tacho.adc_bits": 0})
+        if changes:
+            setup.plant = setup.plant.replace(**changes)
+        seeds = range(setup.plant.seed, setup.plant.seed + (1 if args.ideal_sensors
+                                                             else args.seeds))
         scales = args.scales or [float(setup.controller["disturbance_bandwidth_scale"])]
         if any(not s > 0 for s in scales):
             parser.error("--disturbance-bandwidth-scale must be > 0")
@@ -121,7 +168,7 @@ def main(argv=None) -> int:
         plant = plant_figures(setup.plant, peak_velocity)
         runs, traces = evaluate(setup, scenarios, modes, scales, args.adapt_cycles,
                                 args.sample_period,
-                                lambda msg: print(msg, file=sys.stderr, flush=True))
+                                lambda msg: print(msg, file=sys.stderr, flush=True), seeds)
     except (ValueError, OSError, ReferenceParamError, FrictionModelError) as err:
         print(f"emps_evaluate: {err}", file=sys.stderr)
         return 2
