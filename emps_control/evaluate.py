@@ -13,6 +13,7 @@ import time
 
 from . import compensation
 from .friction_model import FrictionModelError
+from .metrics import METRIC_KEYS
 from .reference import ReferenceParamError
 from .scenario import SCENARIOS, Setup, load_force_of, metrics, run
 
@@ -63,16 +64,17 @@ def evaluate(setup: Setup, scenarios, modes, scales, adapt_cycles=0, sample_peri
 
 
 def format_table(runs) -> str:
-    """Metrics as a fixed-width table."""
-    cols = ("peak_error_um", "iae_um_ms", "rms_error_um", "settle_time_ms", "residual_um",
-            "final_error_um", "max_abs_u_servo_v")
-    head = f"{'scenario':<15}{'mode':<12}{'scale':>6}" + "".join(f"{c:>19}" for c in cols)
+    """Metrics as a fixed-width table, one column per metric key (integers shown as such)."""
+    widths = [len(c) + 2 for c in METRIC_KEYS]
+    head = f"{'scenario':<15}{'mode':<12}{'scale':>6}" + "".join(
+        f"{c:>{w}}" for c, w in zip(METRIC_KEYS, widths))
     lines = [head, "-" * len(head)]
     for r in runs:
         cells = []
-        for c in cols:
+        for c, w in zip(METRIC_KEYS, widths):
             v = r["metrics"][c]
-            cells.append(f"{'never':>19}" if v is None else f"{v:>19.2f}")
+            cells.append(f"{'never':>{w}}" if v is None else f"{v:>{w}d}" if isinstance(v, int)
+                         else f"{v:>{w}.2f}")
         lines.append(f"{r['scenario']:<15}{r['mode']:<12}{r['disturbance_bandwidth_scale']:>6.2f}"
                      + "".join(cells))
     return "\n".join(lines)

@@ -9,6 +9,12 @@ windowed: settle time asks whether the error stays inside the band for the *rest
 the residual looks at the run's last ``residual_span`` (300 ms), the final error at its last
 sample and ``max_abs_u_servo_v`` at the whole run (saturation anywhere matters).
 
+Hunting (a limit cycle at rest of about one count, which the one-count band hides) is measured
+over the same last ``residual_span``: ``residual_count_changes`` counts the samples whose
+encoder count differs from the previous sample's, and ``residual_u_ac_rms_v`` is the RMS of
+``u_servo`` about its mean there. The mean is taken out because holding a load or resting
+inside the stiction band needs a steady voltage, which is not hunting; a swinging one is.
+
 The settle band is ``|e| <= resolution`` (on the band counts as inside, as an error of one
 encoder count cannot be told from zero); a relative slack of 1e-9 absorbs the float round-off
 of ``reference - quantised position``, which would otherwise put exact one-count errors outside.
@@ -33,6 +39,8 @@ METRIC_KEYS = (
     "residual_um",
     "final_error_um",
     "max_abs_u_servo_v",
+    "residual_count_changes",
+    "residual_u_ac_rms_v",
 )
 
 
@@ -73,12 +81,14 @@ def compute_metrics(
     window_end: float | None = None,
     resolution: float = ENCODER_RESOLUTION,
     *,
+    position,
     residual_span: float = RESIDUAL_SPAN,
     settle_end: float | None = None,
 ) -> dict:
     """Summarise a run's position error ``e = reference - carriage position`` (see module doc).
 
-    ``t`` in s (strictly increasing), ``error`` in m, ``u_servo`` in V, all the same length;
+    ``t`` in s (strictly increasing), ``error`` in m, ``u_servo`` in V and ``position`` (the
+    measured carriage position, a whole number of ``resolution``) in m, all the same length;
     ``event_time`` and ``window_end`` in s within the run; ``resolution`` in m is the
     half-width of the settle band. Returns floats in the units the keys name;
     ``settle_time_ms`` is None when the error is still outside the band at the last sample,
@@ -89,9 +99,11 @@ def compute_metrics(
     t = _as_signal("t", t)
     e = _as_signal("error", error)
     u = _as_signal("u_servo", u_servo)
-    if not (e.size == t.size and u.size == t.size):
+    x = _as_signal("position", position)
+    if not (e.size == t.size and u.size == t.size and x.size == t.size):
         raise ValueError(
-            f"t, error and u_servo must have the same length, got {t.size}, {e.size}, {u.size}"
+            "t, error, u_servo and position must have the same length, got "
+            f"{t.size}, {e.size}, {u.size}, {x.size}"
         )
     if t.size > 1:
         steps = np.diff(t)
@@ -137,6 +149,8 @@ def compute_metrics(
         settle_ms = float((t[outside[-1] + 1] - event_time) * 1e3)
 
     tail = t >= t[-1] - residual_span
+    counts = np.rint(x[tail] / resolution)
+    u_tail = u[tail]
     return {
         "peak_error_um": float(np.max(e_w) * 1e6),
         "iae_um_ms": iae * 1e9,
@@ -145,4 +159,6 @@ def compute_metrics(
         "residual_um": float(np.max(abs_e[tail]) * 1e6),
         "final_error_um": float(e[-1] * 1e6),
         "max_abs_u_servo_v": float(np.max(np.abs(u))),
+        "residual_count_changes": int(np.count_nonzero(np.diff(counts))),
+        "residual_u_ac_rms_v": float(np.std(u_tail)),
     }

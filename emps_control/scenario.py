@@ -164,10 +164,12 @@ def metrics(scenario: str, profile: Profile, data: dict, resolution: float) -> d
     """Metrics of a run over its scenario's window."""
     event, end = scenario_window(scenario, profile)
     settle_from = profile.events["end"] if scenario == "unidirectional" else event
-    result = compute_metrics(data["time"], data["error"], data["u_servo"], event, end,
-                             resolution, settle_end=end)
-    settle = compute_metrics(data["time"], data["error"], data["u_servo"], settle_from, end,
-                             resolution, settle_end=end)
+    signals = (data["time"], data["error"], data["u_servo"])
+    position = data["measured_position"]
+    result = compute_metrics(*signals, event, end, resolution, position=position,
+                             settle_end=end)
+    settle = compute_metrics(*signals, settle_from, end, resolution, position=position,
+                             settle_end=end)
     result["settle_time_ms"] = settle["settle_time_ms"]
     return result
 

@@ -111,10 +111,11 @@ class Drive:
         deep = QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE)
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
-        self.raw = {"command": [], "ground_truth": [], "controller_state": []}
+        self.raw = {"measurement": [], "command": [], "ground_truth": [],
+                    "controller_state": []}
         self._states: list = []
-        self.types = {"command": JointState, "ground_truth": JointState,
-                      "controller_state": DiagnosticArray}
+        self.types = {"measurement": JointState, "command": JointState,
+                      "ground_truth": JointState, "controller_state": DiagnosticArray}
         self.subs = [node.create_subscription(self.types[name], _topic(ns, name),
                                               self._collector(name), deep, raw=True)
                      for name in self.raw]
@@ -212,7 +213,7 @@ class Drive:
         node, ns = self.node, self.ns
 
         def connected() -> bool:
-            return (node.count_subscribers(_topic(ns, "measurement")) >= 2
+            return (node.count_subscribers(_topic(ns, "measurement")) >= 3
                     and node.count_publishers(_topic(ns, "reference")) >= 1
                     and node.count_subscribers(_topic(ns, "reference")) >= 1
                     and node.count_subscribers(_topic(ns, "command")) >= 2
@@ -263,18 +264,20 @@ class Drive:
 
     def trace(self, n: int | None = None) -> dict:
         """Per-sample arrays of the collected run (first n samples), checked to be contiguous."""
+        measurements = self.messages("measurement")
         commands = self.messages("command")
         truths = self.messages("ground_truth")
         states = self.messages("controller_state")
-        n = n or min(len(commands), len(truths), len(states))
-        for name, msgs in (("command", commands), ("ground_truth", truths),
-                           ("controller_state", states)):
+        n = n or min(len(measurements), len(commands), len(truths), len(states))
+        for name, msgs in (("measurement", measurements), ("command", commands),
+                           ("ground_truth", truths), ("controller_state", states)):
             stamps = [_ns_of(m.header.stamp) for m in msgs[:n]]
             assert stamps == [k * TS_NS for k in range(n)], \
                 f"{name} stamps are not 0, Ts, 2 Ts, ...: {stamps[:3]}; {self.plant_state}"
         values = [_values(m.status[0]) for m in states[:n]]
         return {
             "time": np.arange(n) * 0.001,
+            "measured_position": np.array([m.position[1] for m in measurements[:n]]),
             "u_servo": np.array([m.effort[0] for m in commands[:n]]),
             "position": np.array([m.position[2] for m in truths[:n]]),
             "load_force": np.array([m.effort[2] for m in truths[:n]]),
@@ -286,7 +289,8 @@ class Drive:
 
 
 def _assert_same(ros: dict, off: dict, n: int, label: str) -> None:
-    for key in ("u_servo", "position", "error", "x_ed", "m_frs", "load_force"):
+    for key in ("measured_position", "u_servo", "position", "error", "x_ed", "m_frs",
+                "load_force"):
         got, want = ros[key][:n], off[key][:n]
         if not np.array_equal(got, want):
             bad = int(np.flatnonzero(got != want)[0])
