@@ -276,8 +276,10 @@ class _PlainController:
 def test_fused_controller_step_is_the_plain_law(setup, mode):
     """The fused all-float ``Controller.step`` is the plain law to round-off.
 
-    Over the reversal, with every 20th measurement missing and a compensation switch in the
-    cruise, the plain numpy evaluation gets the same measurements and references.
+    Over the reversal, with every 20th measurement invalid, every 17th lost altogether (the
+    plant holds the last command, ``hold_step`` predicts with it and with the same friction
+    model injection) and a compensation switch in the cruise, the plain numpy evaluation
+    gets the same measurements and references.
     """
     controller, plain = setup.build_controller(mode), _PlainController(setup, mode)
     profile = setup.profile("reversal")
@@ -285,8 +287,16 @@ def test_fused_controller_step_is_the_plain_law(setup, mode):
     ts = setup.plant.sample_period
     k_switch = int(round((profile.events["cruise_start"] + 0.02) / ts))
     new = {"linear": "none", "none": "injected"}.get(mode, "linear")
+    held = 0
     for k in range(int(round(profile.duration / ts)) + 1):
         ref, meas = profile.sample(k * ts), sim.measure()
+        if k % 17 == 5 and controller.last is not None:
+            out = controller.hold_step()
+            plain.predict(out.u_observer)
+            np.testing.assert_allclose(controller.observer.x, plain.x, rtol=1e-9, atol=1e-12)
+            sim.step(out.u_servo)
+            held += abs(plain.f_d) > 0.0
+            continue
         y = (None, None) if k % 20 == 3 else (meas.motor_velocity, meas.carriage_position)
         if k == k_switch:
             controller.set_compensation(new)
@@ -298,6 +308,8 @@ def test_fused_controller_step_is_the_plain_law(setup, mode):
         assert abs(out.x_ed - x_ed) < 1e-12, (k, out.x_ed, x_ed)
         np.testing.assert_allclose(controller.observer.x, plain.x, rtol=1e-9, atol=1e-12)
         sim.step(out.u_servo)
+    if compensation.create(mode).uses_friction_model and mode != "feedforward":
+        assert held >= 3       # lost samples with the friction model injected were tested
 
 
 @pytest.mark.parametrize("mode", compensation.NAMES)

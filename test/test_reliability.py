@@ -49,20 +49,31 @@ def setup():
 
 
 def test_lost_measurements_offline_stay_stable(setup):
-    """10 % of the measurements lost (seeded): prediction-only steps, stable, bounded error."""
+    """10 % of the measurements lost (seeded): prediction-only steps, stable, small cost.
+
+    A lost sample is bridged by a prediction with the held command and the held friction
+    model injection, so the loop loses information, not its model: measured, the IAE rises by
+    1-30 % over three seeds. A hold that dropped the injection (the observer then takes the
+    model's torque for a disturbance step) doubles it: injected, seed 0, 110 -> 221 um*ms,
+    2.6x the 84.8 without losses (seed 1: a 30 um limit cycle).
+    """
     profile = setup.profile("reversal")
     res = setup.plant.encoder_resolution
     for compensation in ("injected", "linear"):
         base = scenario.run(setup.plant, setup.build_controller(compensation), profile)
-        lost = scenario.run(setup.plant, setup.build_controller(compensation), profile,
-                            lost=scenario.measurement_drops(0.1, 0))
         m0 = scenario.metrics("reversal", profile, base, res)
-        m1 = scenario.metrics("reversal", profile, lost, res)
-        print(f"{compensation}: peak {m0['peak_error_um']:.2f} -> {m1['peak_error_um']:.2f} um, "
-              f"rms {m0['rms_error_um']:.2f} -> {m1['rms_error_um']:.2f} um with 10 % lost")
-        assert np.all(np.isfinite(lost["u_servo"])) and np.max(np.abs(lost["u_servo"])) <= 10.0
-        assert m1["peak_error_um"] < 2.0 * m0["peak_error_um"] + 5.0
-        assert abs(m1["final_error_um"]) <= 2 * res * 1e6
+        for seed in range(3):
+            lost = scenario.run(setup.plant, setup.build_controller(compensation), profile,
+                                lost=scenario.measurement_drops(0.1, seed))
+            m1 = scenario.metrics("reversal", profile, lost, res)
+            print(f"{compensation} seed {seed}: peak {m0['peak_error_um']:.2f} -> "
+                  f"{m1['peak_error_um']:.2f} um, IAE {m0['iae_um_ms']:.1f} -> "
+                  f"{m1['iae_um_ms']:.1f} um*ms with 10 % lost")
+            assert np.all(np.isfinite(lost["u_servo"]))
+            assert np.max(np.abs(lost["u_servo"])) <= 10.0
+            assert m1["peak_error_um"] < 2.0 * m0["peak_error_um"]
+            assert m1["iae_um_ms"] < 1.5 * m0["iae_um_ms"]
+            assert abs(m1["final_error_um"]) <= res * 1e6 * (1 + 1e-9)
 
 
 def test_drop_pattern_is_seeded():
