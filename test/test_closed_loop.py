@@ -31,6 +31,21 @@ def results(request, setup):
             for sc in SCENARIOS for m in ("none", "linear", "injected")}
 
 
+@pytest.mark.parametrize("mode", ["none", "injected"])
+def test_load_force_acts_in_the_sample_it_is_recorded_at(setup, mode):
+    """The 150 N step pushes the carriage within the sample it starts in, not one later.
+
+    Before it the drive rests: the screw sticks, so the true position does not change at
+    all; the first sample with the force recorded is the last one at that position.
+    """
+    profile, force = setup.profile("disturbance"), load_force_of("disturbance")
+    data = run(setup.plant, setup.build_controller(mode), profile, force)
+    np.testing.assert_array_equal(data["load_force"], [force(t) for t in data["time"]])
+    k = int(np.flatnonzero(data["load_force"])[0])
+    assert np.all(data["position"][:k + 1] == data["position"][0])
+    assert data["position"][k + 1] < data["position"][k]      # pushed towards -x at once
+
+
 def test_none_leaves_friction_error_outside_band(results):
     """Without compensation friction leaves a steady error outside one count."""
     for scenario in SCENARIOS:
