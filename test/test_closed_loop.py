@@ -9,6 +9,15 @@ from emps_control.scenario import SCENARIOS, Setup, load_force_of, metrics, run
 from emps_plant_sim.simulator import PlantSimulator
 
 BAND_UM = 1.25 * (1 + 1e-9)     # one encoder count; float slack of reference - counts * res
+# Hunting at rest as issue #11 defines it, over the last 300 ms of a run: at most this many
+# encoder count changes and this RMS of u_servo about its mean.
+HUNTING_COUNT_CHANGES = 2
+HUNTING_U_RMS_V = 0.5
+
+
+def _assert_no_hunting(m, label):
+    assert m["residual_count_changes"] <= HUNTING_COUNT_CHANGES, (label, m)
+    assert m["residual_u_ac_rms_v"] <= HUNTING_U_RMS_V, (label, m)
 
 
 @pytest.fixture(scope="module")
@@ -26,9 +35,9 @@ def _run(setup, scenario, mode, scale=None, sample_period=None, plant=None, cont
 
 @pytest.fixture(scope="module", params=[None, 0.0005], ids=["1ms", "0.5ms"])
 def results(request, setup):
-    """Run the three scenarios for none, linear and injected at one sample period."""
+    """Run the three scenarios for every compensation at one sample period."""
     return {(sc, m): _run(setup, sc, m, sample_period=request.param)[0]
-            for sc in SCENARIOS for m in ("none", "linear", "injected")}
+            for sc in SCENARIOS for m in compensation.NAMES}
 
 
 @pytest.mark.parametrize("mode", ["none", "injected"])
@@ -63,14 +72,35 @@ def test_compensation_ends_in_band_without_limit_cycle(results, mode):
         assert m["settle_time_ms"] is not None, (scenario, m)
 
 
+@pytest.mark.parametrize("mode", [
+    pytest.param("linear", marks=pytest.mark.xfail(strict=True, reason=(
+        "#11.6: nominal linear hunts at rest after a motion, 4 count changes and 1.6 V in "
+        "the last 300 ms; strict, so the retune that removes it turns this red"))),
+    "injected", "feedforward", "switched"])
+def test_no_hunting_at_rest(results, mode):
+    """After every scenario the drive rests: no count hunting, no swinging control signal."""
+    for scenario in SCENARIOS:
+        _assert_no_hunting(results[(scenario, mode)], (scenario, mode))
+
+
+# Issue #11's aims for the ratios injected / linear.
+INJECTED_AIMS = {"reversal": {"peak": 0.5, "iae": 0.4}, "disturbance": {"peak": 0.6}}
+
+
 @pytest.mark.parametrize("scenario", ["reversal", "disturbance"])
 def test_injected_beats_linear_on_peak_and_iae(results, scenario):
-    """Injected has lower peak and IAE than linear at the reversal and the load step."""
+    """Injected clearly beats linear: reversal peak <= 0.5x, IAE <= 0.4x; 150 N peak <= 0.6x.
+
+    The ratios are issue #11's aims; at the load step the IAE must merely be lower.
+    """
     lin, inj = results[(scenario, "linear")], results[(scenario, "injected")]
-    print(f"{scenario}: settle linear {lin['settle_time_ms']} ms, injected "
-          f"{inj['settle_time_ms']} ms")
-    assert inj["peak_error_um"] < lin["peak_error_um"]
-    assert inj["iae_um_ms"] < lin["iae_um_ms"]
+    peak_ratio = inj["peak_error_um"] / lin["peak_error_um"]
+    iae_ratio = inj["iae_um_ms"] / lin["iae_um_ms"]
+    print(f"{scenario}: injected / linear peak {peak_ratio:.3f}, IAE {iae_ratio:.3f}; settle "
+          f"linear {lin['settle_time_ms']} ms, injected {inj['settle_time_ms']} ms")
+    assert peak_ratio < 1.0 and iae_ratio < 1.0
+    for key, ratio in (("peak", peak_ratio), ("iae", iae_ratio)):
+        assert ratio <= INJECTED_AIMS[scenario].get(key, 1.0), (key, ratio)
 
 
 def test_reduced_disturbance_bandwidth_hurts_linear_not_injected(setup):
@@ -126,12 +156,17 @@ def test_feedforward_against_injected_as_our_plant_shows(setup):
 
 def _plant_friction_near_zero(setup):
     f = setup.plant.friction_levels()
-    return f["coulomb_pos"], -f["coulomb_neg"]
+    return f["coulomb_pos"], -f["coulomb_neg"], f["viscous"]
 
 
 @pytest.mark.parametrize("factor", [0.5, 1.5])
 def test_adaptation_converges_to_sliding_friction_near_zero_velocity(setup, factor):
-    """The rule adds the mean x_ed = F - M_S while sliding slowly, so M_S -> F(v -> 0) = M_C."""
+    """The rule adds the mean x_ed = F - M_S while sliding slowly, so M_S -> F(v -> 0).
+
+    The mean is taken while the reference decelerates inside the adaptation window, so the
+    adapted torque lies between the Coulomb level and the sliding friction at the window's
+    edge speed (Coulomb plus viscous there), and stays there from the second cycle on.
+    """
     controller = setup.build_controller("injected")
     fm = controller.friction_model
     fm.ms_pos, fm.ms_neg = fm.params.ms_pos_init * factor, fm.params.ms_neg_init * factor
@@ -139,11 +174,15 @@ def test_adaptation_converges_to_sliding_friction_near_zero_velocity(setup, fact
     for _ in range(4):
         adapt(setup, controller, 1)
         history.append((fm.ms_pos, fm.ms_neg))
-    target_pos, target_neg = _plant_friction_near_zero(setup)
-    print("M_S+- per cycle:", history, "targets", target_pos, target_neg)
-    for ms_pos, ms_neg in history[2:]:
-        assert abs(ms_pos - target_pos) < 0.1 * abs(target_pos)
-        assert abs(ms_neg - target_neg) < 0.1 * abs(target_neg)
+    target_pos, target_neg, viscous = _plant_friction_near_zero(setup)
+    edge = viscous * fm.params.adaptation_window / setup.plant.gear_ratio   # N m at the edge
+    print("M_S+- per cycle:", history, "Coulomb", target_pos, target_neg, "+- up to", edge)
+    for ms_pos, ms_neg in history[1:]:
+        assert target_pos <= ms_pos <= target_pos + edge
+        assert target_neg - edge <= ms_neg <= target_neg
+    # Converged: the last cycle moves M_S+- by well under the band it lies in.
+    assert abs(history[-1][0] - history[-2][0]) < 0.1 * edge
+    assert abs(history[-1][1] - history[-2][1]) < 0.1 * edge
     assert fm.updates == 8     # one update per direction and cycle
     settled = history[-1]
     fm.adapt = False
@@ -177,20 +216,23 @@ def _mismatched_plant(base, name, field, factor):
 def test_robust_to_plant_30_percent_off_design(setup, name, field, factor):
     """Every mode stays stable (bounded); injected still beats linear at the reversal.
 
-    Linear ends without a limit cycle. The relay of the friction model at standstill (sign of
-    a one-count error) can sustain a bounded limit cycle in injected/feedforward/switched for
-    some mismatches; the residuals are printed and reported in the README, not asserted.
+    Linear ends within one count (it may hunt by one count, as it does at nominal) and
+    switched does not hunt at all (#11.6). The relay of the friction model at standstill (sign
+    of a one-count error) sustains a bounded limit cycle in injected for some mismatches; its
+    residuals are printed and reported in the README, not asserted.
     """
     plant = _mismatched_plant(setup.plant, name, field, factor)
-    peaks, residuals = {}, {}
+    peaks, residuals, runs = {}, {}, {}
     for mode in ("none", "linear", "injected", "feedforward", "switched"):
         m, data = _run(setup, "reversal", mode, plant=plant)
         error = np.abs(data["error"])
         assert np.all(np.isfinite(data["u_servo"])) and np.max(np.abs(data["u_servo"])) <= 10.0
         assert error.max() < 60e-6, (mode, error.max())          # bounded: stable
-        peaks[mode], residuals[mode] = m["peak_error_um"], m["residual_um"]
+        peaks[mode], residuals[mode], runs[mode] = m["peak_error_um"], m["residual_um"], m
     print(name, factor, "peaks", peaks, "residuals", residuals)
     assert residuals["linear"] <= BAND_UM
+    assert residuals["switched"] <= BAND_UM
+    _assert_no_hunting(runs["switched"], (name, factor))
     assert peaks["injected"] < peaks["linear"], peaks
 
 
