@@ -83,12 +83,12 @@ def test_constant_load_is_estimated_without_bias(setup, force):
     The plain observer has no disturbance state: the same load leaves its estimate biased.
     """
     ts = setup.plant.sample_period
-    settled = int(round(0.2 / ts))
-    errors, x_ed = _estimate_errors(setup, "linear", load=force)
+    settled = int(round(0.3 / ts))      # 20 time constants of the slowest error mode (13 ms)
+    errors, x_ed = _estimate_errors(setup, "linear", load=force, seconds=0.6)
     torque = force * setup.plant.gear_ratio
     assert x_ed[-1] == pytest.approx(torque, rel=1e-9)
     assert np.max(np.abs(x_ed[settled:] - torque)) < 1e-6 * abs(torque)
-    plain, _ = _estimate_errors(setup, "none", load=force)
+    plain, _ = _estimate_errors(setup, "none", load=force, seconds=0.6)
     bias = np.max(np.abs(plain[settled:]), axis=0)
     assert np.max(np.abs(errors[settled:]), axis=0) @ np.ones(PLANT_STATES) < 1e-6 * (
         bias @ np.ones(PLANT_STATES))
