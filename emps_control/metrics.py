@@ -90,7 +90,8 @@ def compute_metrics(
     ``t`` in s (strictly increasing), ``error`` in m, ``u_servo`` in V and ``position`` (the
     measured carriage position, a whole number of ``resolution``) in m, all the same length;
     ``event_time`` and ``window_end`` in s within the run; ``resolution`` in m is the
-    half-width of the settle band. Returns floats in the units the keys name;
+    half-width of the settle band (and the count of ``position``). Returns floats in the
+    units the keys name, ``residual_count_changes`` an int;
     ``settle_time_ms`` is None when the error is still outside the band at the last sample,
     and 0.0 when it never leaves the band after the event. ``settle_end`` (default: end of
     run) limits the settle judgement to ``[event_time, settle_end]``, for events followed by
