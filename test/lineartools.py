@@ -10,13 +10,14 @@ import numpy as np
 from emps_control.reference import ReferenceSample
 
 FRICTION_KEYS = ("coulomb_pos", "coulomb_neg", "breakaway_pos", "breakaway_neg", "viscous")
-FINE_ENCODER = 1e-13    # m: quantisation far below every error the tests look at
+FINE_ENCODER = 1e-15    # m: quantisation far below every error the tests look at
 
 
 def frictionless(plant, **changes):
-    """Return the plant without friction, tacho noise or noticeable encoder quantisation."""
+    """Return the plant without friction, tacho noise and quantisation, or noticeable encoder
+    quantisation."""
     flat = {f"friction.{k}": 0.0 for k in FRICTION_KEYS}
-    flat.update({"tacho.noise_std": 0.0, "encoder.resolution": FINE_ENCODER})
+    flat.update({"tacho.noise_std": 0.0, "tacho.adc_bits": 0, "encoder.resolution": FINE_ENCODER})
     flat.update(changes)
     return plant.replace(**flat)
 

@@ -27,10 +27,8 @@ def setup():
 def _steady_error(setup, reference, mode="none", sample_period=None, load=None, **plant):
     """Return the true position error over the last quarter of a frictionless run, and the run."""
     controller = setup.build_controller(mode, sample_period=sample_period)
-    ts = controller.design.sample_period
-    sim_plant = frictionless(setup.plant, sample_period=ts,
-                             internal_step=ts / setup.plant.internal_steps, **plant)
-    data = run(sim_plant, controller, reference, load)
+    # run() puts the plant on the controller's sample period (delay in samples kept).
+    data = run(frictionless(setup.plant, **plant), controller, reference, load)
     e = tracking_error(data)
     return e[-len(e) // 4:], data
 
@@ -38,8 +36,8 @@ def _steady_error(setup, reference, mode="none", sample_period=None, load=None, 
 @pytest.mark.parametrize("sample_period", [None, 0.0005], ids=["1ms", "0.5ms"])
 @pytest.mark.parametrize("mode", ["none", "linear"])
 @pytest.mark.parametrize("name,reference", [
-    ("ramp", Polynomial(0.3, velocity=0.01)),
-    ("parabola", Polynomial(0.3, velocity=-0.01, acceleration=0.5)),
+    ("ramp", Polynomial(0.6, velocity=0.01)),
+    ("parabola", Polynomial(0.6, velocity=-0.01, acceleration=0.5)),
 ])
 def test_ramp_and_parabola_are_tracked_without_steady_error(setup, name, reference, mode,
                                                             sample_period):
@@ -56,7 +54,7 @@ def test_ramp_and_parabola_are_tracked_without_steady_error(setup, name, referen
 
 def _jerk_errors(setup, periods=(0.001, 0.0005, 0.00025)):
     """Steady true position error along a constant jerk of 2 m/s^3, per sample period."""
-    reference = Polynomial(0.3, jerk=2.0)
+    reference = Polynomial(0.6, jerk=2.0)
     errors = []
     for ts in periods:
         tail, _ = _steady_error(setup, reference, sample_period=ts)
@@ -86,7 +84,9 @@ def test_constant_jerk_error_vanishes_at_second_order_in_the_sample_period(setup
                                    model=setup.model.replace(**{"coupling.damping": 0.0}))
     errors = _jerk_errors(undamped)
     assert _second_order(errors)
-    assert errors[0] < 1e-9 * 2.0     # < 1 nm per m/s^3 at 1 ms: 0.2 um at the profiles' jerk
+    # Under a third of a count (0.4 um) at the profiles' 200 m/s^3 and 1 ms, with the
+    # one-sample delay the feedforward leads by.
+    assert errors[0] * 200.0 / 2.0 < 1.25e-6 / 3
 
 
 @pytest.mark.xfail(strict=True, reason=(
@@ -105,7 +105,7 @@ def test_constant_disturbance_is_estimated_and_leaves_no_steady_error(setup, for
     Without the disturbance model (``none``) the same load leaves a steady error, so the
     zero error of ``linear`` is K_d's doing.
     """
-    reference = Polynomial(0.4)                 # at rest: the load acts from t = 0
+    reference = Polynomial(0.8)                 # at rest: the load acts from t = 0
     tail, data = _steady_error(setup, reference, "linear", load=lambda t: force)
     torque = force * setup.plant.gear_ratio
     assert data["x_ed"][-1] == pytest.approx(torque, rel=1e-9)
@@ -116,7 +116,7 @@ def test_constant_disturbance_is_estimated_and_leaves_no_steady_error(setup, for
 
 def test_viscous_friction_on_a_ramp_is_a_constant_disturbance_removed(setup):
     """At constant velocity the plant's viscous friction is a constant torque: no steady error."""
-    reference = Polynomial(0.4, velocity=0.02)
+    reference = Polynomial(0.8, velocity=0.02)
     viscous = 2 * setup.plant.viscous
     tail, data = _steady_error(setup, reference, "linear", **{"friction.viscous": viscous})
     assert data["x_ed"][-1] == pytest.approx(viscous * 0.02 / setup.plant.gear_ratio, rel=1e-6)

@@ -62,16 +62,21 @@ def test_estimate_converges_from_a_wrong_start(setup, mode):
     """
     controller = setup.build_controller(mode)
     rho = _slowest_error_pole(controller.design, mode == "linear")
-    initial = np.array([0.02, 3e-3, 2.0, -2e-3, -1.0, 0.01 if mode == "linear" else 0.0])
-    errors, x_ed = _estimate_errors(setup, mode, initial)
+    seconds = 2 * np.log(1e-6) / np.log(rho) * setup.plant.sample_period
+    # The last entry is the previous command, 0 V at the start as in the plant.
+    initial = np.array([0.02, 3e-3, 2.0, -2e-3, -1.0, 0.01 if mode == "linear" else 0.0, 0.0])
+    errors, x_ed = _estimate_errors(setup, mode, initial, seconds=seconds)
     first = np.max(np.abs(errors[0]))
     size = np.max(np.abs(errors), axis=1)
     k = np.arange(len(size))
     print(mode, f"rho {rho:.4f}, first error {first:.3g}, last {size[-1]:.3g}")
     assert first > 1e-3                                      # the start really was wrong
     assert rho ** k[-1] < 1e-6                               # the run is long enough to tell
-    late = k >= len(k) // 2
+    # Until the round-off floor (1e-9 of the start) the error follows rho**k; then it stays.
+    late = (k >= len(k) // 2) & (rho ** k * first > 1e-9 * first)
+    assert np.any(late)
     assert np.all(size[late] < 1e3 * rho ** k[late] * first), np.max(size[late] / rho ** k[late])
+    assert size[-1] < 1e-6 * first
     if mode == "linear":
         assert abs(x_ed[-1]) < 1e3 * rho ** k[-1] * initial[5]
 
@@ -82,13 +87,14 @@ def test_constant_load_is_estimated_without_bias(setup, force):
 
     The plain observer has no disturbance state: the same load leaves its estimate biased.
     """
-    ts = setup.plant.sample_period
-    settled = int(round(0.3 / ts))      # 20 time constants of the slowest error mode (13 ms)
-    errors, x_ed = _estimate_errors(setup, "linear", load=force, seconds=0.6)
+    rho = _slowest_error_pole(setup.build_controller("linear").design, True)
+    settled = int(round(20 / -np.log(rho)))     # 20 time constants of the slowest error mode
+    seconds = 2 * settled * setup.plant.sample_period
+    errors, x_ed = _estimate_errors(setup, "linear", load=force, seconds=seconds)
     torque = force * setup.plant.gear_ratio
     assert x_ed[-1] == pytest.approx(torque, rel=1e-9)
     assert np.max(np.abs(x_ed[settled:] - torque)) < 1e-6 * abs(torque)
-    plain, _ = _estimate_errors(setup, "none", load=force, seconds=0.6)
+    plain, _ = _estimate_errors(setup, "none", load=force, seconds=seconds)
     bias = np.max(np.abs(plain[settled:]), axis=0)
     assert np.max(np.abs(errors[settled:]), axis=0) @ np.ones(PLANT_STATES) < 1e-6 * (
         bias @ np.ones(PLANT_STATES))
@@ -102,10 +108,10 @@ def test_injected_input_acts_as_the_disturbance_does(setup):
     """
     d = setup.build_controller("injected").design
     rng = np.random.default_rng(3)
-    x = rng.normal(size=6) * np.array([0.01, 1e-3, 1.0, 1e-3, 1.0, 0.0])
+    x = rng.normal(size=7) * np.array([0.01, 1e-3, 1.0, 1e-3, 1.0, 0.0, 1.0])
     torque = 0.03
     with_state, with_input = Observer(d), Observer(d)
-    with_state.reset([*x[:5], torque])
+    with_state.reset([*x[:5], torque, x[6]])
     with_input.reset(x)
     with_state.predict(1.5, 0.0)
     with_input.predict(1.5, torque)
@@ -120,6 +126,6 @@ def test_plain_observer_keeps_no_disturbance(setup):
     d = setup.build_controller("none").design
     obs = Observer(d)
     obs.augmented = False
-    obs.reset([0.0, 0.0, 1.0, 0.0, 1.0, 0.05])
+    obs.reset([0.0, 0.0, 1.0, 0.0, 1.0, 0.05, 0.0])
     obs.predict(2.0, 0.04)
     assert obs.disturbance == 0.0
