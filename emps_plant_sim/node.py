@@ -32,9 +32,9 @@ makes it act ``amplifier.command_delay`` after the sample it answers, so a comma
 deterministic instant whenever it arrived before the tick. Realtime therefore needs a delay of
 at least one sample (the default). A command whose stamp is not the latest sample's is counted
 late (it is still latched if newer than the held one), a sample stepped without its own
-command counts as a deadline miss. The command watchdog: after ``command_timeout`` (default 5 ms = 5 samples) of
-wall time without a valid command the plant commands 0 V (zero motor torque), counts a trip in
-``watchdog_trips`` and publishes ``plant_state`` at once; after a trip only a command that
+command counts as a deadline miss. The command watchdog: after ``command_timeout``
+(default 5 ms = 5 samples) of wall time without a valid command the plant commands 0 V (zero
+motor torque), counts a trip in ``watchdog_trips`` and publishes ``plant_state`` at once; after a trip only a command that
 answers a sample at most ``command_timeout`` old is accepted again (a returning controller must
 have re-synchronised to the plant's stamps, stale queued commands are not applied).
 

@@ -14,8 +14,7 @@ FINE_ENCODER = 1e-15    # m: quantisation far below every error the tests look a
 
 
 def frictionless(plant, **changes):
-    """Return the plant without friction, tacho noise and quantisation, or noticeable encoder
-    quantisation."""
+    """Return the plant without friction, tacho noise and quantisation (encoder: negligible)."""
     flat = {f"friction.{k}": 0.0 for k in FRICTION_KEYS}
     flat.update({"tacho.noise_std": 0.0, "tacho.adc_bits": 0, "encoder.resolution": FINE_ENCODER})
     flat.update(changes)

@@ -46,7 +46,7 @@ def results(request, setup):
 
 @pytest.fixture(scope="module")
 def nominal(setup):
-    """The three scenarios for every compensation at the nominal 1 ms (noise seed 0)."""
+    """Run the three scenarios for every compensation at the nominal 1 ms (noise seed 0)."""
     return _results(setup, None)
 
 
@@ -142,8 +142,10 @@ def test_control_signal_is_quiet_at_rest(nominal, mode):
 
 
 def test_control_signal_at_rest_without_compensation_is_the_noise_floor(results):
-    """Without compensation the drive stands still; u_servo's AC RMS is the tacho noise
-    through the feedback alone, the floor of the hunting metric with these sensors."""
+    """Without compensation u_servo's AC RMS at rest is the noise floor of the metric.
+
+    The drive stands still, so it is the tacho noise through the feedback alone.
+    """
     for scenario in SCENARIOS:
         m = results[(scenario, "none")]
         assert m["residual_count_changes"] == 0, (scenario, m)

@@ -29,7 +29,7 @@ def setup():
 
 @pytest.fixture(scope="module")
 def result(setup):
-    """The report of the shipped configuration."""
+    """Return the report of the shipped configuration."""
     return report(setup)
 
 
@@ -48,8 +48,10 @@ def _radius(loop) -> float:
 
 @pytest.mark.parametrize("structure", mg.STRUCTURES)
 def test_shipped_design_meets_the_robustness_goals(result, structure):
-    """Delay margin >= 1 sample beyond the modelled one, GM >= 6 dB both ways, PM >= 40 deg,
-    Ms <= 2, with the plant's delay equal to the design's (one sample)."""
+    """Delay margin >= 1 sample beyond the modelled one, GM >= 6 dB, PM >= 40 deg, Ms <= 2.
+
+    With the plant's delay equal to the design's (one sample).
+    """
     s = result["structures"][structure]
     assert result["design_delay_s"] == result["plant_delay_s"] == result["sample_period_s"]
     assert s["stable"]
