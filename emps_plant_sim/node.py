@@ -34,9 +34,10 @@ at least one sample (the default). A command whose stamp is not the latest sampl
 late (it is still latched if newer than the held one), a sample stepped without its own
 command counts as a deadline miss. The command watchdog: after ``command_timeout``
 (default 5 ms = 5 samples) of wall time without a valid command the plant commands 0 V (zero
-motor torque), counts a trip in ``watchdog_trips`` and publishes ``plant_state`` at once; after a trip only a command that
-answers a sample at most ``command_timeout`` old is accepted again (a returning controller must
-have re-synchronised to the plant's stamps, stale queued commands are not applied).
+motor torque), counts a trip in ``watchdog_trips`` and publishes ``plant_state`` at once;
+after a trip only a command that answers a sample at most ``command_timeout`` old is accepted
+again (a returning controller must have re-synchronised to the plant's stamps, stale queued
+commands are not applied).
 
 Invalid commands (no joint ``motor``, effort and name of different length, non-finite
 ``u_servo``, ``|u_servo|`` beyond ``amplifier.saturation``) are rejected, counted in
