@@ -229,9 +229,12 @@ def design(params: PlantParams, settings: DesignSettings) -> Design:
     # Reference state and feedforward from [position, velocity, acceleration, mean jerk].
     jm, jl, i = params.motor_inertia, params.load_inertia, model.gear_ratio
     c_stiff, t_i, amp = params.stiffness, params.current_time_constant, params.amp_gain
+    # The motor leads the screw by the twist J_l a / (i c) that accelerates the load, less
+    # the part the coupling's damping d carries (d J_l jerk / (i c^2)).
+    d_c = params.damping
     n_r = np.array([
         [0, 0, (jm + jl) / i, 0],
-        [1 / i, 0, jl / (c_stiff * i), 0],
+        [1 / i, 0, jl / (c_stiff * i), -d_c * jl / (c_stiff ** 2 * i)],
         [0, 1 / i, 0, jl / (c_stiff * i)],
         [1 / i, 0, 0, 0],
         [0, 1 / i, 0, 0],

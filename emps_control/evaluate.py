@@ -34,19 +34,21 @@ def adapt(setup: Setup, controller, cycles: int, sample_period=None) -> None:
     fm.adapt = adapt_before
 
 
-def _mean_and_spread(per_seed: list[dict]) -> tuple[dict, dict]:
-    """Mean and standard deviation of each metric over the noise seeds.
+def _mean_and_spread(per_seed: list[dict]) -> tuple[dict, dict, dict]:
+    """Mean and standard deviation of each metric over the noise seeds, and the seeds without.
 
-    A settle time some seeds never reach has no mean: it is None when any seed is None.
+    A settle time some seeds never reach is averaged over the seeds that reach it; how many
+    did not is counted (None when none does).
     """
-    mean, spread = {}, {}
+    mean, spread, missing = {}, {}, {}
     for key in per_seed[0]:
-        values = [m[key] for m in per_seed]
-        if any(v is None for v in values):
-            mean[key] = spread[key] = None
-        else:
+        values = [m[key] for m in per_seed if m[key] is not None]
+        missing[key] = len(per_seed) - len(values)
+        if values:
             mean[key], spread[key] = float(np.mean(values)), float(np.std(values))
-    return mean, spread
+        else:
+            mean[key] = spread[key] = None
+    return mean, spread, missing
 
 
 def evaluate(setup: Setup, scenarios, modes, scales, adapt_cycles=0, sample_period=None,
@@ -75,12 +77,13 @@ def evaluate(setup: Setup, scenarios, modes, scales, adapt_cycles=0, sample_peri
                        load_force_of(scenario))
             per_seed.append(metrics(scenario, profile, data, setup.plant.encoder_resolution))
             traces.setdefault((scenario, mode, scale), (profile, data))
-        mean, spread = _mean_and_spread(per_seed)
+        mean, spread, missing = _mean_and_spread(per_seed)
         result = {"scenario": scenario, "mode": mode, "disturbance_bandwidth_scale": scale,
                   "sample_period_s": controller.design.sample_period,
                   "adapt_cycles": adapt_cycles,
                   "ms_pos_nm": fm.ms_pos, "ms_neg_nm": fm.ms_neg, "seeds": list(seeds),
-                  "metrics": mean, "metrics_spread": spread, "metrics_by_seed": per_seed}
+                  "metrics": mean, "metrics_spread": spread, "seeds_without": missing,
+                  "metrics_by_seed": per_seed}
         runs.append(result)
         if progress:
             progress(f"[{index}/{len(combos)}] {scenario} {mode} scale {scale}: "
@@ -94,16 +97,18 @@ def format_table(runs) -> str:
 
     Each cell is the mean over the seeds, with +- their spread where there are several.
     """
-    widths = [max(len(c), 14) + 2 for c in METRIC_KEYS]
+    widths = [max(len(c), 24) + 2 for c in METRIC_KEYS]
     head = f"{'scenario':<15}{'mode':<12}{'scale':>6}" + "".join(
         f"{c:>{w}}" for c, w in zip(METRIC_KEYS, widths))
     lines = [head, "-" * len(head)]
     for r in runs:
         cells = []
         for c, w in zip(METRIC_KEYS, widths):
-            v, spread = r["metrics"][c], r["metrics_spread"][c]
+            v, spread, missing = r["metrics"][c], r["metrics_spread"][c], r["seeds_without"][c]
             text = ("never" if v is None else f"{v:.2f}" if len(r["seeds"]) == 1
                     else f"{v:.2f}+-{spread:.2f}")
+            if missing and v is not None:
+                text += f" ({missing} never)"
             cells.append(f"{text:>{w}}")
         lines.append(f"{r['scenario']:<15}{r['mode']:<12}{r['disturbance_bandwidth_scale']:>6.2f}"
                      + "".join(cells))

@@ -89,10 +89,6 @@ def test_constant_jerk_error_vanishes_at_second_order_in_the_sample_period(setup
     assert errors[0] * 200.0 / 2.0 < 1.25e-6 / 3
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "design.py's reference state omits the twist's jerk term -d*J_l*jerk/(i*c**2) of the "
-    "coupling damping d: the steady error along a constant jerk tends to ~1 nm per m/s^3 "
-    "instead of vanishing (reported to the lead; strict, so the fix turns this red)"))
 def test_constant_jerk_error_vanishes_with_the_damped_coupling_too(setup):
     """As above on the nominal (damped) coupling: the reference state must include d's lag."""
     assert _second_order(_jerk_errors(setup))
