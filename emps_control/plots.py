@@ -23,9 +23,9 @@ def _scale_tag(scale: float) -> str:
     return f"{scale:g}".replace(".", "p")
 
 
-def _finish(fig, ax, ylabel: str, title: str, path: str) -> str:
-    """Label, save and close one time-history figure; returns its path."""
-    ax.set_xlabel("time (s)")
+def _finish(fig, ax, ylabel: str, title: str, path: str, xlabel: str = "time (s)") -> str:
+    """Label, save and close one figure (a time history by default); returns its path."""
+    ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
     ax.set_title(title)
     ax.legend(loc="upper right", fontsize=8)
@@ -94,7 +94,9 @@ def write_loop_plots(setup, folder: str) -> list[str]:
     fig, (ax_mag, ax_phase) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
     for name, resp in loops.items():
         ax_mag.semilogx(hz, 20 * np.log10(np.abs(resp)), label=name)
-        ax_phase.semilogx(hz, np.degrees(np.unwrap(np.angle(resp))), label=name)
+        phase = np.degrees(np.unwrap(np.angle(resp)))
+        phase -= 360.0 * np.ceil(phase[0] / 360.0)      # low-frequency phase in (-360, 0]
+        ax_phase.semilogx(hz, phase, label=name)
     ax_mag.axhline(0, color="0.5", linewidth=0.8)
     ax_mag.set_ylabel("|L| (dB)")
     ax_phase.set_ylabel("phase of L (deg)")
@@ -114,7 +116,7 @@ def write_loop_plots(setup, folder: str) -> list[str]:
     ax.axhline(20 * np.log10(2.0), color="0.5", linestyle=":", label="Ms = 2 (6 dB)")
     written.append(_finish(fig, ax, "magnitude (dB)", "sensitivity and complementary "
                            "sensitivity at the plant input",
-                           os.path.join(folder, "loop_sensitivity.png")))
+                           os.path.join(folder, "loop_sensitivity.png"), "frequency (Hz)"))
     fig, ax = plt.subplots(figsize=(6, 6))
     for name, resp in loops.items():
         ax.plot(resp.real, resp.imag, label=name, linewidth=1)
@@ -125,7 +127,6 @@ def write_loop_plots(setup, folder: str) -> list[str]:
     ax.set_xlim(-3, 1)
     ax.set_ylim(-2, 2)
     ax.set_aspect("equal")
-    ax.set_xlabel("Re L")
     written.append(_finish(fig, ax, "Im L", "Nyquist (zoomed on -1)",
-                           os.path.join(folder, "loop_nyquist.png")))
+                           os.path.join(folder, "loop_nyquist.png"), "Re L"))
     return written

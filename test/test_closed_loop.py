@@ -473,3 +473,30 @@ def test_reset_gives_a_fresh_controller(setup, mode):
     _, fresh = _run(setup, "reversal", mode)
     for key in fresh:
         np.testing.assert_array_equal(again[key], fresh[key], err_msg=key)
+
+
+@pytest.fixture(scope="module")
+def late_plant_runs(setup):
+    """The reversal with the plant's delay one sample longer than the design's (2 vs 1 ms)."""
+    plant = setup.plant.replace(**{"amplifier.command_delay": 2 * setup.plant.sample_period})
+    return {mode: _run(setup, "reversal", mode, plant=plant)
+            for mode in ("linear", "injected", "feedforward", "switched")}
+
+
+def test_one_sample_more_plant_delay_than_designed_stays_bounded(late_plant_runs):
+    """Issue #11.7: with the plant one sample later than designed every mode stays bounded."""
+    for mode, (m, data) in late_plant_runs.items():
+        assert np.all(np.isfinite(data["u_servo"])), mode
+        assert np.max(np.abs(data["error"])) < 100e-6, (mode, m)
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "with the plant one sample later than designed Coulomb friction sustains a limit cycle at "
+    "rest in every compensating mode: 4-10 um residual, 70-150 count changes in 300 ms "
+    "(README, 'Plant delay one sample longer than designed')"))
+def test_one_sample_more_plant_delay_leaves_no_limit_cycle_above_one_count(late_plant_runs):
+    """Issue #11.7: ... and rests with no limit cycle larger than one count."""
+    for mode, (m, data) in late_plant_runs.items():
+        tail = data["time"] >= data["time"][-1] - 0.3
+        counts = np.round(data["measured_position"][tail] / 1.25e-6)
+        assert np.ptp(counts) <= 1, (mode, m)

@@ -144,3 +144,17 @@ def test_cli_reports_a_bad_parameter_file(tmp_path, capsys):
     bad.write_text("controller:\n  ros__parameters:\n    no_such_thing: 1\n")
     assert main(["--params", str(bad)]) == 2
     assert "no_such_thing" in capsys.readouterr().err
+
+
+def test_lqe_measurement_noise_is_the_plant_sensors(setup):
+    """The LQE's tacho and encoder noise are what plant.yaml's sensors produce (issue #11.5).
+
+    Tacho: white noise plus the converter's quantisation (step^2 / 12), in rad/s through the
+    tacho gain; encoder: quantisation of one count (resolution / sqrt 12). Within 2 %.
+    """
+    plant, lqe = setup.plant, setup.controller
+    tacho = (math.sqrt(plant.tacho_noise_std ** 2 + plant.tacho_adc_lsb ** 2 / 12)
+             / plant.tacho_gain)
+    assert lqe["lqe.tacho_noise"] == pytest.approx(tacho, rel=0.02)
+    assert lqe["lqe.encoder_noise"] == pytest.approx(plant.encoder_resolution / math.sqrt(12),
+                                                     rel=0.02)
