@@ -477,7 +477,7 @@ def test_reset_gives_a_fresh_controller(setup, mode):
 
 @pytest.fixture(scope="module")
 def late_plant_runs(setup):
-    """The reversal with the plant's delay one sample longer than the design's (2 vs 1 ms)."""
+    """Run the reversal with the plant's delay one sample longer than designed (2 vs 1 ms)."""
     plant = setup.plant.replace(**{"amplifier.command_delay": 2 * setup.plant.sample_period})
     return {mode: _run(setup, "reversal", mode, plant=plant)
             for mode in ("linear", "injected", "feedforward", "switched")}
