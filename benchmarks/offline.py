@@ -14,8 +14,10 @@ controller output held (ZOH), the controller being stepped with its ``output``/`
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import cProfile
+import dataclasses
 import io
 import json
 import math
@@ -64,7 +66,7 @@ def evaluation_wall_s(setup) -> dict:
     """Wall time of 3 scenarios x 5 modes x 2 disturbance bandwidth scales.
 
     With ``emps_control/evaluate.py`` present: its CLI ``main`` in this process with the
-    arguments of ``emps_evaluate --scenario all --mode all --disturbance-bandwidth-scale 1.0
+    arguments of ``emps_evaluate --scenario all --mode all --seeds 1 --disturbance-bandwidth-scale 1.0
     --disturbance-bandwidth-scale 0.5`` (its output swallowed), and its ``evaluate`` function
     alone. Without it: the same grid replicated (design + ``scenario.run`` + metrics each).
     """
@@ -77,7 +79,7 @@ def evaluation_wall_s(setup) -> dict:
     except Exception as exc:  # noqa: BLE001 - absent or half-written: replicate
         ev, reason = None, f"emps_control.evaluate not importable ({exc!r})"
     if ev is not None and callable(getattr(ev, "main", None)):
-        argv = ["--scenario", "all", "--mode", "all"]
+        argv = ["--scenario", "all", "--mode", "all", "--seeds", "1"]
         for scale in SCALES:
             argv += ["--disturbance-bandwidth-scale", str(scale)]
         sink = io.StringIO()
@@ -87,6 +89,7 @@ def evaluation_wall_s(setup) -> dict:
         wall = time.perf_counter() - start
         out = {"wall_s": wall, "runs": runs, "exit_code": code,
                "method": "emps_control.evaluate.main(['--scenario', 'all', '--mode', 'all', "
+                         "'--seeds', '1', "
                          "'--disturbance-bandwidth-scale', '1.0', "
                          "'--disturbance-bandwidth-scale', '0.5']) in-process"}
         if callable(getattr(ev, "evaluate", None)):
@@ -143,7 +146,7 @@ def _python_control_systems(setup, controller):
             counts = round((r[0] - y[1]) / res)
             band = fmp.deadband_counts
             m = fmp.ms_pos_init if counts > band else fmp.ms_neg_init if counts < -band else 0.0
-        u_fb = d.K_r @ r - d.K_p @ xc[:5]
+        u_fb = d.K_r @ r - d.K_p @ xc[:5] - d.K_u * xc[6]     # xc[6]: the previous command
         return xc, min(max(u_fb - k_d * (xc[5] + m), -sat), sat), m
 
     def ctrl_update(t, x, u, prm):
@@ -154,7 +157,7 @@ def _python_control_systems(setup, controller):
         return np.array([law(x, u)[1]])
 
     plant = control.nlsys(plant_rhs, plant_out, states=5, inputs=1, outputs=2, name="plant")
-    ctrl = control.nlsys(ctrl_update, ctrl_out, states=6, inputs=6, outputs=1,
+    ctrl = control.nlsys(ctrl_update, ctrl_out, states=7, inputs=6, outputs=1,
                          dt=d.sample_period, name="controller")
     return plant, ctrl
 
@@ -163,6 +166,13 @@ def python_control_baseline(setup, horizon: float = BASELINE_HORIZON, repeats: i
     """Closed-loop samples/s of the python-control simulation (see module docstring)."""
     import control
 
+    # Ideal sensors (the baseline's plant has none) and a delay of whole samples (a queue of
+    # commands), so its trajectory can be checked against the core's.
+    setup = dataclasses.replace(setup, plant=setup.plant.replace(
+        **{"tacho.noise_std": 0.0, "tacho.adc_bits": 0}))
+    delay = setup.plant.command_delay / setup.plant.sample_period
+    if abs(delay - round(delay)) > 1e-9:
+        raise ValueError(f"the baseline models whole samples of delay, not {delay:g}")
     controller = setup.build_controller("injected")
     plant, ctrl = _python_control_systems(setup, controller)
     profile = setup.profile(BENCH_SCENARIO)
@@ -171,7 +181,8 @@ def python_control_baseline(setup, horizon: float = BASELINE_HORIZON, repeats: i
     gear = setup.plant.gear_ratio
 
     def loop():
-        xp, xc = np.zeros(5), np.zeros(6)
+        xp, xc = np.zeros(5), np.zeros(7)
+        held = collections.deque([0.0] * int(round(delay)))   # commands still on their way
         u_log, pos_log = [], []
         for k in range(n):
             t = k * ts
@@ -179,7 +190,8 @@ def python_control_baseline(setup, horizon: float = BASELINE_HORIZON, repeats: i
             uc = np.array([y[0], y[1], *profile.sample(t)])
             u = float(ctrl.output(t, xc, uc)[0])
             xc = ctrl.dynamics(t, xc, uc)
-            resp = control.input_output_response(plant, [t, t + ts], U=u, X0=xp)
+            held.append(u)
+            resp = control.input_output_response(plant, [t, t + ts], U=held.popleft(), X0=xp)
             xp = resp.states[:, -1]
             u_log.append(u)
             pos_log.append(gear * xp[3])
@@ -209,8 +221,8 @@ _PROFILE_GROUPS = {
     "Controller.step": ("controller.py", "step"),
     "  Observer.predict": ("observer.py", "predict"),
     "PlantSimulator.step": ("simulator.py", "step"),
-    "  no-event samples (_no_event_sample)": ("simulator.py", "_no_event_sample"),
-    "  stick/slip events (_step_with_events)": ("simulator.py", "_step_with_events"),
+    "  no-event spans (_no_event_span)": ("simulator.py", "_no_event_span"),
+    "  stick/slip events (_span_with_events)": ("simulator.py", "_span_with_events"),
     "  _measure": ("simulator.py", "_measure"),
     "PlantSimulator.friction_torque": ("simulator.py", "friction_torque"),
 }
