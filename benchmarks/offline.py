@@ -66,8 +66,9 @@ def evaluation_wall_s(setup) -> dict:
     """Wall time of 3 scenarios x 5 modes x 2 disturbance bandwidth scales.
 
     With ``emps_control/evaluate.py`` present: its CLI ``main`` in this process with the
-    arguments of ``emps_evaluate --scenario all --mode all --seeds 1 --disturbance-bandwidth-scale 1.0
-    --disturbance-bandwidth-scale 0.5`` (its output swallowed), and its ``evaluate`` function
+    arguments of ``emps_evaluate --scenario all --mode all --seeds 1
+    --disturbance-bandwidth-scale 1.0 --disturbance-bandwidth-scale 0.5`` (its output
+    swallowed), and its ``evaluate`` function
     alone. Without it: the same grid replicated (design + ``scenario.run`` + metrics each).
     """
     from emps_control import compensation

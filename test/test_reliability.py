@@ -74,7 +74,9 @@ def test_lost_measurements_offline_stay_stable(setup):
             assert np.max(np.abs(lost["u_servo"])) <= 10.0
             assert m1["peak_error_um"] < 2.0 * m0["peak_error_um"]
             assert m1["iae_um_ms"] < 1.5 * m0["iae_um_ms"]
-            assert abs(m1["final_error_um"]) <= res * 1e6 * (1 + 1e-9)
+            # At rest the losses cost at most one count over the lossless run (which itself
+            # may stick a count or two off with the robust tuning, see test_closed_loop).
+            assert abs(m1["final_error_um"]) <= abs(m0["final_error_um"]) + res * 1e6 * (1 + 1e-9)
 
 
 def test_drop_pattern_is_seeded():
