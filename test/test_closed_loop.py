@@ -343,8 +343,12 @@ def test_switched_is_injected_in_motion_and_feedforward_at_standstill(setup):
                                      ("injected", "feedforward"), ("feedforward", "linear"),
                                      ("none", "linear"), ("linear", "switched")])
 def test_mode_switch_mid_run_is_bumpless(setup, old, new):
-    """Switching during the cruise: u continues as the new law implies, without a kick."""
+    """Switching during the cruise: u continues as the new law implies, without a kick.
+
+    With ideal sensors, so the loop's own sample-to-sample variation is not tacho noise.
+    """
     profile = setup.profile("reversal")
+    plant = setup.plant.replace(**{"tacho.noise_std": 0.0, "tacho.adc_bits": 0})
     ts = setup.plant.sample_period
     k_switch = int(round((profile.events["cruise_start"] + 0.05) / ts))
     controller = setup.build_controller(old)
@@ -354,8 +358,8 @@ def test_mode_switch_mid_run_is_bumpless(setup, old, new):
             controller.set_compensation(new)
         return False        # never drop a measurement: the hook only switches the mode
 
-    data = run(setup.plant, controller, profile, drop=switch_at)
-    ref = run(setup.plant, reference, profile)
+    data = run(plant, controller, profile, drop=switch_at)
+    ref = run(plant, reference, profile)
     du = np.abs(np.diff(data["u_servo"]))
     typical = np.abs(np.diff(ref["u_servo"][k_switch - 20:k_switch]))
     # The step at the switch is no larger than the loop's own sample-to-sample variation.
