@@ -104,8 +104,11 @@ def format_table(runs) -> str:
     for r in runs:
         cells = []
         for c, w in zip(METRIC_KEYS, widths):
-            v, spread, missing = r["metrics"][c], r["metrics_spread"][c], r["seeds_without"][c]
-            text = ("never" if v is None else f"{v:.2f}" if len(r["seeds"]) == 1
+            # A single run (e.g. the demo's, from its bags) has no spread over seeds.
+            v = r["metrics"][c]
+            spread = r.get("metrics_spread", {}).get(c)
+            missing = r.get("seeds_without", {}).get(c, 0)
+            text = ("never" if v is None else f"{v:.2f}" if spread is None
                     else f"{v:.2f}+-{spread:.2f}")
             if missing and v is not None:
                 text += f" ({missing} never)"
