@@ -106,7 +106,7 @@ def format_table(runs) -> str:
         for c, w in zip(METRIC_KEYS, widths):
             # A single run (e.g. the demo's, from its bags) has no spread over seeds.
             v = r["metrics"][c]
-            spread = r.get("metrics_spread", {}).get(c)
+            spread = r["metrics_spread"][c] if len(r.get("seeds", ())) > 1 else None
             missing = r.get("seeds_without", {}).get(c, 0)
             text = ("never" if v is None else f"{v:.2f}" if spread is None
                     else f"{v:.2f}+-{spread:.2f}")
