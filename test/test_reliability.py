@@ -22,6 +22,8 @@ import pytest
 from emps_control import launching, scenario
 from emps_control.design_report import observer_poles
 
+IDEAL_SENSORS = {"tacho.noise_std": 0.0, "tacho.adc_bits": 0}
+
 BIN = pathlib.Path(sys.executable).parent
 TS_NS = 1_000_000
 READY = 60.0
@@ -519,8 +521,9 @@ def test_killed_controller_trips_the_watchdog_and_a_new_one_resyncs(nodes, ros_n
         DiagnosticArray, "plant_state",
         lambda m: history.append((_ns(m.header.stamp) // TS_NS, _values(m))), latched)
     start = ros_node.create_client(Trigger, "plant_sim/start")
+    # Ideal sensors: the drive at rest is then exactly quiet (no tacho noise in the command).
     plant = nodes.start("plant_sim", launching.ros_args(params={
-        "timing_mode": "realtime", "autostart": False}), name="plant_sim")
+        "timing_mode": "realtime", "autostart": False, **IDEAL_SENSORS}), name="plant_sim")
     generator = nodes.start("reference_generator", launching.ros_args(
         params={"autostart": False}), name="reference_generator")
 

@@ -44,9 +44,12 @@ def _executables():
 # -- offline side ----------------------------------------------------------------------------
 
 @lru_cache(maxsize=None)
-def offline(name: str, compensation: str, switch: tuple | None = None) -> dict:
+def offline(name: str, compensation: str, switch: tuple | None = None,
+            ideal_sensors: bool = False) -> dict:
     """``scenario.run`` of a scenario, optionally with a compensation switch at sample k."""
     setup = scenario.Setup.load()
+    if ideal_sensors:
+        setup.plant = setup.plant.replace(**{"tacho.noise_std": 0.0, "tacho.adc_bits": 0})
     controller = setup.build_controller(compensation)
     profile = setup.profile(name)
     source = profile
@@ -386,13 +389,14 @@ def test_plant_reset_reruns_the_same_loop(nodes, ros_node, spin_until):
 def test_reference_starts_at_the_next_sample(nodes, ros_node, spin_until):
     """Without autostart the reference holds; ~/start runs the profile from the next sample.
 
-    The drive rests exactly until then (no noise, zero command), so the run from that sample
-    on is the offline run shifted by it, bit for bit.
+    The drive rests exactly until then (ideal sensors, zero command), so the run from that
+    sample on is the offline run shifted by it, bit for bit.
     """
     from std_srvs.srv import Trigger
 
-    off = offline("reversal", "injected")
-    drive = Drive(nodes, ros_node, reference={"autostart": False})
+    off = offline("reversal", "injected", ideal_sensors=True)
+    drive = Drive(nodes, ros_node, reference={"autostart": False},
+                  plant={"tacho.noise_std": 0.0, "tacho.adc_bits": 0})
     drive.wait_ready(spin_until)
     drive.start(spin_until)
     drive.wait_samples(spin_until, 100)
