@@ -158,3 +158,40 @@ def test_lqe_measurement_noise_is_the_plant_sensors(setup):
     assert lqe["lqe.tacho_noise"] == pytest.approx(tacho, rel=0.02)
     assert lqe["lqe.encoder_noise"] == pytest.approx(plant.encoder_resolution / math.sqrt(12),
                                                      rel=0.02)
+
+
+@pytest.mark.parametrize("frequency_hz", [5.0, 34.0, 100.0])
+def test_analysed_loop_is_the_loop_that_runs(setup, loops, frequency_hz):
+    """The margins are those of the controller that runs, not of a model of it.
+
+    A small sine ``d`` added to the command at the plant input of the frictionless simulator
+    (ideal sensors) closed by ``Controller`` (linear): the controller answers with
+    ``u = -T d``, ``T = L / (1 + L)`` of the loop that margins.py analyses. Checked at the
+    crossover, below and at the resonance, to 1 % in magnitude and 1 degree in phase.
+    """
+    from lineartools import frictionless
+
+    from emps_control.reference import ReferenceSample
+    from emps_plant_sim.simulator import PlantSimulator
+
+    d, _, loop = loops
+    controller = setup.build_controller("linear")
+    sim = PlantSimulator(frictionless(setup.plant))
+    ts, amplitude = d.sample_period, 0.05
+    w = 2 * math.pi * frequency_hz
+    n_settle, n_cycles = 2000, max(1, int(round(frequency_hz)))     # whole periods: 1 s
+    n = n_settle + int(round(n_cycles / frequency_hz / ts))
+    rest = ReferenceSample(0.0, 0.0, 0.0, 0.0)
+    u = np.empty(n)
+    for k in range(n):
+        meas = sim.measure()
+        u[k] = controller.step(meas.motor_velocity, meas.carriage_position, rest).u_servo
+        sim.step(u[k] + amplitude * math.sin(w * k * ts))
+    k = np.arange(n_settle, n)
+    basis = np.column_stack([np.sin(w * k * ts), np.cos(w * k * ts)])
+    (a, b), *_ = np.linalg.lstsq(basis, u[n_settle:], rcond=None)
+    measured = complex(a, b) / amplitude          # u = Im{(a + j b) e^{j w t}}: its phasor
+    response = control.frequency_response(loop[mg.STRUCTURES[0]], [w]).complex[0]
+    expected = -response / (1 + response)
+    assert abs(measured) == pytest.approx(abs(expected), rel=0.01)
+    assert abs(np.degrees(np.angle(measured / expected))) < 1.0
