@@ -1,6 +1,6 @@
 # LQG position controller with friction compensation (ROS 2 parameter file, node controller).
 # Read by the controller node and by emps_evaluate. SI units; torques on the screw (N m).
-controller:
+/**/controller:
   ros__parameters:
     sample_period: 0.001            # s, controller sample period (the design also works at 0.0005)
     compensation: injected          # none | linear | injected | feedforward | switched

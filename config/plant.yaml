@@ -4,7 +4,7 @@
 # emps_evaluate. All quantities in SI units; torques are on the screw/motor shaft (N m),
 # angles in rad. Figures the paper gives are marked [paper]; the others are chosen to be
 # plausible for a small DC servo with a preloaded 4 mm ball screw and consistent with them.
-plant_sim:
+/**/plant_sim:
   ros__parameters:
     sample_period: 0.001          # s, controller/plant sample period [paper: digital LQG at 1 kHz class]
     internal_step: 0.0001         # s, exact-discretisation step inside a sample; must divide sample_period

@@ -1,6 +1,6 @@
 # MCAP recorder (ROS 2 parameter file, node recorder). Writes a rosbag2-layout bag (MCAP +
 # metadata.yaml) that `ros2 bag play` and rosbags read.
-recorder:
+/**/recorder:
   ros__parameters:
     # Topics to record. Relative names resolve in the node's namespace and remaps apply; each
     # topic's type is discovered from its publishers.

@@ -5,7 +5,7 @@
 # 0.1575 N m peak motor torque, friction up to ~0.047 N m, so the drive can accelerate the
 # carriage by about (0.1575 - 0.047) / 5.7e-5 * 6.366e-4 = 1.23 m/s^2; the profiles use most
 # of that ("make full use of the servo amplifier ranges", paper section 3) with some margin.
-reference_generator:
+/**/reference_generator:
   ros__parameters:
     # unidirectional | reversal | standstill; the reversal is the harder test [paper fig. 5]
     profile: reversal

@@ -4,7 +4,7 @@
 # (Janot, Gautier, Brunot 2019, "Data Set and Reference Models of EMPS"). Parameter files
 # written by `emps_identify --write-params --units load` (keys rig.* under plant_sim, the
 # break-away levels under controller) override the rig.* values with `--params FILE`.
-rig:
+/**/rig:
   ros__parameters:
     rig:                          # reference model gtau*vir = M q'' + Fv q' + Fc sign(q') + offset
       mass: 95.1089               # kg, M [params.json published_IDIM_LS_symmetric.M_kg]

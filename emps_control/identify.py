@@ -388,8 +388,8 @@ def parameter_document(
         }
     }
     document = {
-        "controller": {"ros__parameters": _floats(controller)},
-        "plant_sim": {"ros__parameters": _floats(plant)},
+        "/**/controller": {"ros__parameters": _floats(controller)},
+        "/**/plant_sim": {"ros__parameters": _floats(plant)},
     }
     return document, model
 

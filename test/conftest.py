@@ -157,3 +157,16 @@ def nodes(tmp_path, ros_domain_id):
         finally:
             group.stop_all()
             print(group.logs())
+
+
+@pytest.fixture(scope="session")
+def ros2_workspace(tmp_path_factory, ros_domain_id):
+    """Yield the package built once per session with colcon, for the real ``ros2`` (or skip)."""
+    import ros2_cli
+
+    ros2_cli.install_tools()
+    workspace = ros2_cli.Workspace(tmp_path_factory.mktemp("ros2_ws"))
+    try:
+        yield workspace
+    finally:
+        workspace.stop_daemon()

@@ -166,18 +166,35 @@ def node_defaults(config: str, node_name: str, specs: dict, error: type[Exceptio
     return defaults
 
 
+def _as_double(parameter: Parameter) -> Parameter:
+    """Retype an integer value of a floating-point parameter as that double (1 -> 1.0)."""
+    if parameter.type_ is Parameter.Type.INTEGER:
+        return Parameter(parameter.name, Parameter.Type.DOUBLE, float(parameter.value))
+    return parameter
+
+
 def declare_parameters(node, defaults: dict, specs: dict, fallback: Spec) -> None:
     """Declare each ``name: default`` with the descriptor of its spec (``fallback`` if none).
 
     The range follows the default's type (integer or floating point; none for bools); an
     integer default of a floating-point range is declared as a float, so that a YAML ``1``
-    does not make the parameter an integer.
+    does not make the parameter an integer. An integer given for a floating-point parameter,
+    as people type it (``-p x:=1``, ``x: 1`` in a ``--params-file``, ``ros2 param set N x 1``),
+    is taken as that double, then range-checked like any other value.
     """
+    doubles = set()
+    # rclpy keeps the command line's and the files' values in _parameter_overrides and has no
+    # public way to retype one before declare_parameter rejects it as the wrong type.
+    overrides = getattr(node, "_parameter_overrides", {})
     for name, default in defaults.items():
         spec = specs.get(name, fallback)
         if isinstance(spec.low, float) and isinstance(default, int) \
                 and not isinstance(default, bool):
             default = float(default)
+        if isinstance(default, float):
+            doubles.add(name)
+            if name in overrides:
+                overrides[name] = _as_double(overrides[name])
         descriptor = ParameterDescriptor(description=spec.description,
                                          read_only=spec.read_only,
                                          additional_constraints=spec.constraints)
@@ -189,6 +206,8 @@ def declare_parameters(node, defaults: dict, specs: dict, fallback: Spec) -> Non
                 descriptor.floating_point_range = [FloatingPointRange(
                     from_value=float(spec.low), to_value=float(spec.high), step=0.0)]
         node.declare_parameter(name, default, descriptor)
+    node.add_pre_set_parameters_callback(
+        lambda parameters: [_as_double(p) if p.name in doubles else p for p in parameters])
 
 
 EXECUTORS = ("events", "single_threaded")
