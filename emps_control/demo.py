@@ -82,8 +82,10 @@ def node_overrides(scenario: str, mode: str, output_dir: str | None = None,
         "plant_sim": {"timing_mode": timing_mode, "autostart": False,
                       "disturbance.step_force": DISTURBANCE_FORCE if disturbance else 0.0,
                       "disturbance.step_time": DISTURBANCE_TIME if disturbance else 0.0},
-        "reference_generator": {"profile": profile_name(scenario), "autostart": True},
-        "controller": {"compensation": mode},
+        # the plant owns time: the others follow its /clock (their log lines in sim time)
+        "reference_generator": {"profile": profile_name(scenario), "autostart": True,
+                                "use_sim_time": True},
+        "controller": {"compensation": mode, "use_sim_time": True},
         "recorder": {},
     }
     if output_dir:

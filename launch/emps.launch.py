@@ -9,25 +9,36 @@ same parameter files and overrides: ``plant_sim`` (lockstep by default), ``refer
         step_time:=0.01 record:=true output_dir:=bags/disturbance_injected
     ros2 launch emps_control emps.launch.py namespace:=axis2
 
-``autostart`` (default true) lets the plant step as soon as the loop is closed; ``emps_demo``
-sets it false and calls ``/plant_sim/start`` once the recorder records every topic, so the bag
-holds sample 0 too (here: ``autostart:=false`` and ``ros2 service call
-/<namespace>/plant_sim/start std_srvs/srv/Trigger``). Every node remaps ``/clock`` to ``clock``:
-in the root namespace that is ``/clock`` itself, in ``namespace:=axisN`` each drive gets its
-own ``/axisN/clock`` (see ``emps_control/launching.py``).
+``autostart`` (default true) lets the plant step as soon as the loop is closed; with
+``record:=true`` it steps once the recorder records every topic (its log line "all topics
+found", then ``MATCH_MARGIN`` for the publishers' side to match too), started by ``ros2 service
+call <namespace>/plant_sim/start``, so the bag holds every sample from 0 on, as ``emps_demo``
+does. ``autostart:=false``: call that service yourself. Every node remaps ``/clock`` to
+``clock``: in the root namespace that is ``/clock`` itself, in ``namespace:=axisN`` each drive
+gets its own ``/axisN/clock`` (see ``emps_control/launching.py``). The plant owns time:
+``reference_generator`` and ``controller`` run with ``use_sim_time`` (as ``emps_demo`` and the
+README start them), so their log lines carry sim time; the loop itself goes by the stamps.
 """
 
 import os
 
 from ament_index_python.packages import get_package_share_directory
-from launch.actions import DeclareLaunchArgument
+from launch.actions import (
+    DeclareLaunchArgument,
+    ExecuteProcess,
+    OpaqueFunction,
+    RegisterEventHandler,
+    TimerAction,
+)
 from launch.conditions import IfCondition
+from launch.event_handlers import OnProcessIO
 from launch.launch_description import LaunchDescription
-from launch.substitutions import LaunchConfiguration
+from launch.substitutions import LaunchConfiguration, PythonExpression
 from launch_ros.actions import Node
 from launch_ros.parameter_descriptions import ParameterValue
 
 PACKAGE = "emps_control"
+MATCH_MARGIN = 2.0   # s after "all topics found" before the plant starts (emps_demo's margin)
 ARGUMENTS = (
     ("namespace", "", "namespace of the drive's nodes and topics ('' = root)"),
     ("compensation", "injected", "controller: none | linear | injected | feedforward | switched"),
@@ -43,6 +54,21 @@ ARGUMENTS = (
 )
 
 
+def _start_plant(context):
+    """``ros2 service call <namespace>/plant_sim/start std_srvs/srv/Trigger``."""
+    namespace = context.launch_configurations["namespace"].strip("/")
+    service = f"/{namespace}/plant_sim/start" if namespace else "/plant_sim/start"
+    return [ExecuteProcess(cmd=["ros2", "service", "call", service, "std_srvs/srv/Trigger"],
+                           name="start_plant", output="screen")]
+
+
+def _when_recording(event):
+    """Start the plant once the recorder has found every topic."""
+    if b"all topics found" in event.text:
+        return [TimerAction(period=MATCH_MARGIN, actions=[OpaqueFunction(function=_start_plant)])]
+    return None
+
+
 def generate_launch_description():
     """Declare the arguments and the four nodes."""
     config = os.path.join(get_package_share_directory(PACKAGE), "config")
@@ -56,12 +82,18 @@ def generate_launch_description():
                     namespace=namespace, parameters=parameters, remappings=remappings,
                     output="screen", emulate_tty=True, **kwargs)
 
+    record, autostart = arg("record"), arg("autostart")
+    recorder = node("recorder", "recorder.yaml", {
+        "output_dir": ParameterValue(arg("output_dir"), value_type=str),
+    }, condition=IfCondition(record))
     return LaunchDescription([
         *(DeclareLaunchArgument(name, default_value=default, description=description)
           for name, default, description in ARGUMENTS),
         node("plant_sim", "plant.yaml", {
             "timing_mode": ParameterValue(arg("timing_mode"), value_type=str),
-            "autostart": ParameterValue(arg("autostart"), value_type=bool),
+            # recording: the plant waits for the recorder (below)
+            "autostart": ParameterValue(PythonExpression(
+                ["'", autostart, "' == 'true' and '", record, "' != 'true'"]), value_type=bool),
             # typed: "150" on the command line must still be a double parameter
             "disturbance.step_force": ParameterValue(arg("step_force"), value_type=float),
             "disturbance.step_time": ParameterValue(arg("step_time"), value_type=float),
@@ -69,11 +101,14 @@ def generate_launch_description():
         node("reference_generator", "reference.yaml", {
             "profile": ParameterValue(arg("profile"), value_type=str),
             "autostart": True,
+            "use_sim_time": True,
         }),
         node("controller", "controller.yaml", {
             "compensation": ParameterValue(arg("compensation"), value_type=str),
+            "use_sim_time": True,
         }),
-        node("recorder", "recorder.yaml", {
-            "output_dir": ParameterValue(arg("output_dir"), value_type=str),
-        }, condition=IfCondition(arg("record"))),
+        recorder,
+        RegisterEventHandler(OnProcessIO(target_action=recorder, on_stderr=_when_recording),
+                             condition=IfCondition(PythonExpression(
+                                 ["'", autostart, "' == 'true' and '", record, "' == 'true'"]))),
     ])

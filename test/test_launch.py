@@ -1,25 +1,24 @@
-"""``launch/emps.launch.py`` is valid, names only real executables, files and parameters.
+"""``launch/emps.launch.py`` under the real launch system, and the files it names.
 
-There is no ``launch`` / ``launch_ros`` on PyPI, so the launch file is checked twice: statically
-(``ast``) and by running ``generate_launch_description()`` against small test-local stand-ins
-of the launch API that record every action's arguments. The nodes it starts, their parameter
-files and overrides are compared with what ``emps_demo`` starts (``demo.node_overrides``) and
-with the parameters the node modules declare.
+Statically (``ast``): it names only real executables and parameter files. Under the real
+``launch`` / ``launch_ros`` / ``launch_testing`` (``../shared/ros2_tools``; skipped with the
+reason without it), against the session's colcon-built install: ``ros2 launch --show-args``,
+the launch_testing test ``launch_tests/emps_launch.py`` run by ``launch_test`` (nodes up, loop
+runs, every process ends with code 0, ``record:=true`` gives a complete bag), and Ctrl-C of
+``ros2 launch`` with the overrides of the demo's disturbance run checked on the live nodes.
 """
 
 from __future__ import annotations
 
 import ast
-import importlib.util
 import pathlib
 import re
-import sys
-import types
+import subprocess
 
 import pytest
-import yaml
+from ros2_cli import LAUNCH_TEST, interrupt
 
-from emps_control import demo
+from emps_control import demo, launching
 from emps_control.config import load_params
 
 REPO = pathlib.Path(__file__).resolve().parent.parent
@@ -146,217 +145,65 @@ def test_a_node_refuses_to_start_with_a_bad_parameter_file(executable, fault, mo
     assert "Traceback" not in err
 
 
-# -- executing it against stand-ins of launch / launch_ros ---------------------------------
+# -- under the real launch --------------------------------------------------------------------
 
 
-class _Action:
-    def __init__(self, *args, **kwargs):
-        self.args, self.kwargs = args, kwargs
+def test_show_args_lists_every_argument_with_its_default(ros2_workspace):
+    """``ros2 launch emps_control emps.launch.py --show-args``: the arguments and defaults."""
+    result = ros2_workspace.ros2("launch", PACKAGE, "emps.launch.py", "--show-args")
+    assert result.returncode == 0, result.stdout + result.stderr
+    shown = dict(re.findall(r"'(\w+)':\n(?:.*\n)*?\s+\(default: '([^']*)'\)", result.stdout))
+    assert REQUIRED_ARGUMENTS | {"record", "output_dir", "autostart"} <= set(shown), shown
+    assert shown["timing_mode"] == "lockstep" and shown["record"] == "false"
+    assert shown["compensation"] in demo.compensation.NAMES
 
 
-class LaunchConfiguration:
-    """Stand-in of launch.substitutions.LaunchConfiguration: remembers the argument name."""
-
-    def __init__(self, name, default=None):
-        self.name, self.default = name, default
-
-    def __repr__(self):
-        return f"LaunchConfiguration({self.name!r})"
-
-
-class ParameterValue:
-    """Stand-in of launch_ros.parameter_descriptions.ParameterValue."""
-
-    def __init__(self, value, value_type=None):
-        self.value, self.value_type = value, value_type
-
-
-class LaunchDescription:
-    """Stand-in of launch.LaunchDescription: a list of actions."""
-
-    def __init__(self, entities=()):
-        self.entities = list(entities)
-
-
-class DeclareLaunchArgument(_Action):
-    """Stand-in of launch.actions.DeclareLaunchArgument."""
+@pytest.mark.ros
+@pytest.mark.slow
+@pytest.mark.parametrize("arguments", ["", "namespace:=axis2 record:=true"],
+                         ids=["defaults", "namespace_record"])
+def test_launch_testing(ros2_workspace, tmp_path, arguments):
+    """``launch_test launch_tests/emps_launch.py``: up, loop runs, codes 0, the bag complete."""
+    if "record:=true" in arguments:
+        arguments += f" output_dir:={tmp_path / 'bag'}"
+    env = dict(ros2_workspace.env, EMPS_LAUNCH_ARGS=arguments)
+    result = subprocess.run([str(LAUNCH_TEST), str(REPO / "test" / "launch_tests" /
+                                                   "emps_launch.py")],
+                            env=env, cwd=tmp_path, stdin=subprocess.DEVNULL,
+                            capture_output=True, text=True, timeout=300)
+    output = result.stdout + result.stderr
+    assert result.returncode == 0, output[-6000:]
+    # unittest -v: "test_x (module.Class.test_x)", its docstring, "... ok" / "... skipped 'why'"
+    ran = re.findall(r"^(test_\w+) \(.*\)\n.*\.\.\. (ok|skipped.*)$", output, flags=re.M)
+    expected = {"test_nodes_up_and_loop_runs", "test_exit_codes", "test_bag_complete"}
+    assert {name for name, _ in ran} == expected, output[-4000:]
+    if "record:=true" in arguments:
+        assert all(verdict == "ok" for _, verdict in ran), ran
 
 
-class IfCondition(_Action):
-    """Stand-in of launch.conditions.IfCondition."""
-
-
-class Node(_Action):
-    """Stand-in of launch_ros.actions.Node."""
-
-
-def _module(name: str, **attrs) -> types.ModuleType:
-    module = types.ModuleType(name)
-    module.__dict__.update(attrs)
-    return module
-
-
-@pytest.fixture
-def description(monkeypatch, tmp_path):
-    """``generate_launch_description()`` run against the stand-ins, with a fake share folder."""
-    share = tmp_path / "share" / PACKAGE
-    share.mkdir(parents=True)
-    (share / "config").symlink_to(CONFIG, target_is_directory=True)
-    shares = []
-
-    def get_package_share_directory(package):
-        shares.append(package)
-        return str(share)
-
-    modules = {
-        "launch": _module("launch", LaunchDescription=LaunchDescription, __path__=[]),
-        "launch.actions": _module("launch.actions", DeclareLaunchArgument=DeclareLaunchArgument),
-        "launch.conditions": _module("launch.conditions", IfCondition=IfCondition),
-        "launch.launch_description": _module("launch.launch_description",
-                                             LaunchDescription=LaunchDescription),
-        "launch.substitutions": _module("launch.substitutions",
-                                        LaunchConfiguration=LaunchConfiguration),
-        "launch_ros": _module("launch_ros", __path__=[]),
-        "launch_ros.actions": _module("launch_ros.actions", Node=Node),
-        "launch_ros.parameter_descriptions": _module("launch_ros.parameter_descriptions",
-                                                     ParameterValue=ParameterValue),
-        "ament_index_python": _module("ament_index_python", __path__=[]),
-        "ament_index_python.packages": _module(
-            "ament_index_python.packages",
-            get_package_share_directory=get_package_share_directory),
-    }
-    for name, module in modules.items():
-        monkeypatch.setitem(sys.modules, name, module)
-    spec = importlib.util.spec_from_file_location("emps_launch_under_test", LAUNCH_FILE)
-    launch_module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(launch_module)
-    result = launch_module.generate_launch_description()
-    assert isinstance(result, LaunchDescription)
-    assert shares == [PACKAGE]
-    return result, share
-
-
-def _nodes(description) -> dict[str, Node]:
-    nodes = {}
-    for entity in description.entities:
-        if isinstance(entity, Node):
-            executable = entity.kwargs["executable"]
-            assert executable not in nodes, f"{executable} started twice"
-            nodes[executable] = entity
-    return nodes
-
-
-def _arguments(description) -> dict[str, dict]:
-    return {e.args[0] if e.args else e.kwargs["name"]: e.kwargs
-            for e in description.entities if isinstance(e, DeclareLaunchArgument)}
-
-
-def _overrides(node: Node) -> dict:
-    merged = {}
-    for entry in node.kwargs["parameters"]:
-        if isinstance(entry, dict):
-            merged.update(entry)
-    return merged
-
-
-def _files(node: Node) -> list[pathlib.Path]:
-    return [pathlib.Path(e) for e in node.kwargs["parameters"] if isinstance(e, str)]
-
-
-def test_declares_the_launch_arguments(description):
-    """namespace, compensation, profile, timing_mode (and record, output_dir), with defaults."""
-    arguments = _arguments(description[0])
-    assert REQUIRED_ARGUMENTS | {"record", "output_dir"} <= set(arguments)
-    for name, kwargs in arguments.items():
-        assert "default_value" in kwargs, name
-        assert kwargs.get("description"), name
-    assert arguments["timing_mode"]["default_value"] == "lockstep"
-    assert arguments["compensation"]["default_value"] in demo.compensation.NAMES
-    assert arguments["profile"]["default_value"] in ("unidirectional", "reversal", "standstill")
-    assert arguments["record"]["default_value"] in ("true", "false")
-
-
-def test_starts_the_four_nodes_of_the_package(description):
-    """Package emps_control, the four console scripts, all in the ``namespace`` argument."""
-    nodes = _nodes(description[0])
-    assert set(nodes) == set(demo.NODE_NAMES)
-    scripts = _console_scripts()
-    for executable, node in nodes.items():
-        assert node.kwargs["package"] == PACKAGE
-        assert executable in scripts
-        namespace = node.kwargs.get("namespace")
-        assert isinstance(namespace, LaunchConfiguration) and namespace.name == "namespace"
-        assert ("/clock", "clock") in node.kwargs.get("remappings", [])
-    condition = nodes["recorder"].kwargs.get("condition")
-    assert isinstance(condition, IfCondition)
-    assert isinstance(condition.args[0], LaunchConfiguration)
-    assert condition.args[0].name == "record"
-
-
-def test_parameter_files_come_from_the_share_folder(description):
-    """Each node gets its config/<name>.yaml from the package's share folder."""
-    result, share = description
-    for executable, node in _nodes(result).items():
-        files = _files(node)
-        assert files == [share / "config" / f"{NODE_CONFIG[executable]}.yaml"], executable
-        for path in files:
-            assert path.is_file()
-            # the file has a section for this node (so it is not silently ignored)
-            document = yaml.safe_load(path.read_text(encoding="utf-8"))
-            assert executable in document
-
-
-def _resolved(value, arguments: dict):
-    """Return the value a parameter gets with the launch arguments' defaults."""
-    if isinstance(value, ParameterValue):
-        inner = _resolved(value.value, arguments)
-        if value.value_type is bool:
-            return yaml.safe_load(inner) if isinstance(inner, str) else bool(inner)
-        return value.value_type(inner) if value.value_type else yaml.safe_load(inner)
-    if isinstance(value, LaunchConfiguration):
-        return yaml.safe_load(arguments[value.name]["default_value"])
-    return value
-
-
-def test_overrides_exist_and_mirror_the_demo(description):
-    """Overridden parameters are declared by the nodes; keys and values match emps_demo's."""
-    result, _ = description
-    arguments = _arguments(result)
-    nodes = _nodes(result)
-    # the demo's overrides of the launch defaults' run: reversal in the default compensation
-    expected = demo.node_overrides("reversal", arguments["compensation"]["default_value"],
-                                   output_dir="bags/x")
-    for executable, node in nodes.items():
-        overrides = _overrides(node)
-        declared = _node_module_params(executable)
-        unknown = set(overrides) - declared
-        assert not unknown, f"{executable} does not declare {unknown}"
-        assert set(overrides) == set(expected[executable]), executable
-        for name, value in overrides.items():
-            if name in ("autostart",) and executable == "plant_sim":
-                continue        # the launch file autostarts; the demo calls ~/start itself
-            if name == "output_dir":
-                continue
-            assert _resolved(value, arguments) == expected[executable][name], (executable, name)
-    # the launch arguments feed the overrides they are named after
-    plant = _overrides(nodes["plant_sim"])
-    assert plant["timing_mode"].value.name == "timing_mode"
-    assert _overrides(nodes["controller"])["compensation"].value.name == "compensation"
-    assert _overrides(nodes["reference_generator"])["profile"].value.name == "profile"
-    assert _overrides(nodes["recorder"])["output_dir"].value.name == "output_dir"
-    assert _resolved(plant["autostart"], arguments) is True
-
-
-def test_disturbance_arguments_give_the_demo_disturbance_run(description):
-    """step_force / step_time are typed doubles; the demo's disturbance values parse as such."""
-    result, _ = description
-    plant = _overrides(_nodes(result)["plant_sim"])
-    expected = demo.node_overrides("disturbance", "injected")["plant_sim"]
-    for name, argument in (("disturbance.step_force", "step_force"),
-                           ("disturbance.step_time", "step_time")):
-        value = plant[name]
-        assert isinstance(value, ParameterValue) and value.value_type is float
-        assert value.value.name == argument
-        # `step_force:=150` on the command line must still give a double
-        assert value.value_type(str(int(expected[name]) if expected[name] == int(expected[name])
-                                    else expected[name])) == pytest.approx(expected[name])
+@pytest.mark.ros
+@pytest.mark.slow
+def test_ctrl_c_ends_ros2_launch_with_code_0(ros2_workspace, tmp_path):
+    """``ros2 launch`` of the disturbance run: overrides applied, Ctrl-C ends all with 0."""
+    ws = ros2_workspace
+    expected = demo.node_overrides("disturbance", "linear")
+    with launching.node_group(env=ws.env, log_dir=tmp_path) as group:
+        launch = ws.start("launch", PACKAGE, "emps.launch.py", "namespace:=ctrl_c",
+                          "compensation:=linear", "profile:=standstill", "step_force:=150",
+                          "step_time:=0.01", name="ros2_launch", group=group)
+        assert launch.wait_for_log(r"\[ctrl_c\.controller\]: ready", 90.0), launch.log_text()
+        checks = {("plant_sim", "disturbance.step_force"): "Double value is: 150.0",
+                  ("plant_sim", "disturbance.step_time"): "Double value is: 0.01",
+                  ("controller", "compensation"): "String value is: linear",
+                  ("reference_generator", "profile"): "String value is: standstill",
+                  ("controller", "use_sim_time"): "Boolean value is: True"}
+        assert (expected["plant_sim"]["disturbance.step_force"],
+                expected["plant_sim"]["disturbance.step_time"]) == (150.0, 0.01)  # the demo's
+        for (node, name), shown in checks.items():
+            result = ws.ros2("param", "get", "--no-daemon", "--timeout", "10",
+                             f"/ctrl_c/{node}", name)
+            assert result.stdout.strip() == shown, (node, name, result.stdout + result.stderr)
+        assert interrupt(launch) == 0, launch.log_text()[-4000:]
+    log = launch.log_text()
+    for node in ("plant_sim", "reference_generator", "controller"):
+        assert re.search(rf"\[{node}-\d+\]: process has finished cleanly", log), log[-4000:]
