@@ -53,6 +53,13 @@ def _value(output: str) -> str:
     return f"{match.group(1)} {match.group(2).strip()}"
 
 
+def test_pkg_prefix_share_holds_the_config(ros2_workspace):
+    """``P=$(ros2 pkg prefix --share emps_control)/config`` is the installed config folder."""
+    result = ros2_workspace.ros2("pkg", "prefix", "--share", "emps_control")
+    assert result.stdout.strip() == str(ros2_workspace.share), result.stdout + result.stderr
+    assert (ros2_workspace.share / "config" / "controller.yaml").is_file()
+
+
 def test_topic_echo_and_hz_see_the_closed_loop(drive):
     """``ros2 topic echo --once`` shows a measurement; ``ros2 topic hz`` measures a running loop."""
     ws, group, _ = drive
