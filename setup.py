@@ -15,6 +15,7 @@ setup(
         (f"share/{PACKAGE}", ["package.xml"]),
         (f"share/{PACKAGE}/config", sorted(glob("config/*.yaml"))),
         (f"share/{PACKAGE}/launch", sorted(glob("launch/*.launch.py"))),
+        (f"share/{PACKAGE}/data/emps_benchmark", sorted(glob("data/emps_benchmark/*"))),
     ],
     install_requires=["setuptools"],
     zip_safe=True,

@@ -1,4 +1,7 @@
-"""Load the ROS 2 parameter files, so nodes and offline tools share one source of truth."""
+"""Find the package's files and load its ROS 2 parameter files (nodes and tools share them).
+
+Also where the shipped EMPS benchmark record is (``data/emps_benchmark``).
+"""
 
 from __future__ import annotations
 
@@ -8,16 +11,27 @@ import pathlib
 import yaml
 
 PACKAGE = "emps_control"
-_SOURCE_CONFIG = pathlib.Path(__file__).resolve().parent.parent / "config"
+_SOURCE_ROOT = pathlib.Path(__file__).resolve().parent.parent
+
+
+def _package_dir(name: str) -> pathlib.Path:
+    """Return ``<name>/``: the source tree's when run from it, else the installed share's."""
+    source = _SOURCE_ROOT / name
+    if source.is_dir():
+        return source
+    from ament_index_python.packages import get_package_share_directory
+
+    return pathlib.Path(get_package_share_directory(PACKAGE)) / name
 
 
 def config_dir() -> pathlib.Path:
-    """Return the config folder: the source tree's when run from it, else the installed share."""
-    if _SOURCE_CONFIG.is_dir():
-        return _SOURCE_CONFIG
-    from ament_index_python.packages import get_package_share_directory
+    """Return the config folder (source tree or installed share)."""
+    return _package_dir("config")
 
-    return pathlib.Path(get_package_share_directory(PACKAGE)) / "config"
+
+def benchmark_file(name: str) -> pathlib.Path:
+    """Path of a file of the shipped EMPS benchmark record (``data/emps_benchmark/<name>``)."""
+    return _package_dir("data/emps_benchmark") / name
 
 
 def config_file(name: str) -> pathlib.Path:

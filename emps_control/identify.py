@@ -34,8 +34,11 @@ import pathlib
 import sys
 
 import numpy as np
+import scipy.io
 import scipy.signal
 import yaml
+
+from .config import benchmark_file
 
 DEFAULT_LEAD = 0.004
 """Screw lead of our drive (m per revolution), for the conversion of forces to screw torques."""
@@ -101,6 +104,26 @@ def read_csv(path: str | pathlib.Path) -> Recording:
     columns = [header.index(name) for name in wanted]
     data = np.loadtxt(path, delimiter=",", skiprows=1, usecols=columns, ndmin=2)
     return Recording(t=data[:, 0], q=data[:, 1], force=data[:, 2], source=str(path))
+
+
+def read_mat(path: str | pathlib.Path) -> Recording:
+    """Read the benchmark's ``DATA_EMPS.mat`` (``t``, ``qm``; force ``gtau * vir``)."""
+    mat = scipy.io.loadmat(str(path))
+    missing = [name for name in ("t", "qm", "vir", "gtau") if name not in mat]
+    if missing:
+        raise ValueError(f"{path}: missing variable(s) {', '.join(missing)}")
+    return Recording(t=mat["t"].ravel(), q=mat["qm"].ravel(),
+                     force=float(mat["gtau"].squeeze()) * mat["vir"].ravel(), source=str(path))
+
+
+def read_record(path: str | pathlib.Path) -> Recording:
+    """Read a benchmark record: the original ``.mat`` or a CSV with the columns above."""
+    return read_mat(path) if str(path).endswith(".mat") else read_csv(path)
+
+
+def default_record() -> pathlib.Path:
+    """Return the EMPS benchmark record shipped with the package (``data/emps_benchmark``)."""
+    return benchmark_file("DATA_EMPS.mat")
 
 
 def _index(names: list[str], wanted: str, fallback: int) -> int:
@@ -433,8 +456,10 @@ def build_parser() -> argparse.ArgumentParser:
         prog="emps_identify",
         description="Identify mass and friction (IDIM-LS, EMPS benchmark preprocessing).",
     )
-    source = parser.add_mutually_exclusive_group(required=True)
-    source.add_argument("--data", metavar="CSV", help="benchmark CSV (t_s, q_meas_m, force_N)")
+    source = parser.add_mutually_exclusive_group()
+    source.add_argument("--data", metavar="FILE",
+                        help="benchmark record: DATA_EMPS.mat or a CSV (t_s, q_meas_m, force_N); "
+                        "default: the record shipped with the package")
     source.add_argument("--bag", metavar="DIR", help="rosbag2 recorded by our recorder")
     parser.add_argument("--topic", default="ground_truth", help="bag topic (default %(default)s)")
     parser.add_argument("--json", metavar="FILE", help="write the result as JSON")
@@ -490,9 +515,10 @@ def main(argv: list[str] | None = None) -> int:
         rate_hz=args.rate_hz,
     )
     try:
-        if args.data:
-            _progress(f"reading {args.data}")
-            recording = read_csv(args.data)
+        if not args.bag:
+            data = args.data or default_record()
+            _progress(f"reading {data}")
+            recording = read_record(data)
         else:
             _progress(f"reading bag {args.bag}")
             recording = read_bag(args.bag, lead=args.lead, topic=args.topic)

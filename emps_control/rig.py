@@ -63,6 +63,7 @@ import warnings
 
 import control
 import numpy as np
+import scipy.io
 import scipy.linalg
 import scipy.signal
 
@@ -284,6 +285,20 @@ def _uniform(recording: identify.Recording, q_ref_t: np.ndarray, q_ref: np.ndarr
     return RigData(t=uniform.t, q_ref=np.interp(uniform.t, q_ref_t, q_ref), q=uniform.q,
                    force=uniform.force, sample_period=period, source=recording.source,
                    force_kind=force_kind)
+
+
+def read_mat(path: str | pathlib.Path) -> RigData:
+    """Read the benchmark's ``DATA_EMPS.mat``: ``identify.read_mat`` plus the reference ``qg``."""
+    recording = identify.read_mat(path)
+    mat = scipy.io.loadmat(str(path), variable_names=["qg"])
+    if "qg" not in mat:
+        raise ValueError(f"{path}: missing variable qg")
+    return _uniform(recording, recording.t, mat["qg"].ravel(), "command")
+
+
+def read_record(path: str | pathlib.Path) -> RigData:
+    """Read a benchmark record: the original ``.mat`` or a CSV (see :func:`read_csv`)."""
+    return read_mat(path) if str(path).endswith(".mat") else read_csv(path)
 
 
 def read_csv(path: str | pathlib.Path) -> RigData:
@@ -841,9 +856,10 @@ def build_parser() -> argparse.ArgumentParser:
         prog="emps_rig_replay",
         description="Replay the EMPS benchmark rig in our plant simulator with its own "
         "controller; run our observer on the measured signals and our LQG on the rig.")
-    source = parser.add_mutually_exclusive_group(required=True)
-    source.add_argument("--data", metavar="CSV", help="benchmark CSV (t_s, q_ref_m, q_meas_m, "
-                        "force_N)")
+    source = parser.add_mutually_exclusive_group()
+    source.add_argument("--data", metavar="FILE", help="benchmark record: DATA_EMPS.mat or a CSV "
+                        "(t_s, q_ref_m, q_meas_m, force_N); default: the record shipped with "
+                        "the package")
     source.add_argument("--bag", metavar="DIR", help="rosbag2 of our recorder (ground_truth "
                         "and reference topics)")
     parser.add_argument("--lead", type=float, default=identify.DEFAULT_LEAD,
@@ -865,7 +881,8 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         flat = load_rig_config(args.params)
-        data = read_csv(args.data) if args.data else read_bag(args.bag, lead=args.lead)
+        data = read_bag(args.bag, lead=args.lead) if args.bag else \
+            read_record(args.data or identify.default_record())
         if args.delay is not None and args.delay < 0:
             raise ValueError("--delay must be >= 0")
         result, sim = analyse(data, flat, delay=args.delay, observer=not args.no_observer,

@@ -26,11 +26,9 @@ def session_domain_id() -> int:
     return low + os.getpid() % (high - low + 1)
 
 
-def benchmark_dir() -> pathlib.Path:
-    """EMPS benchmark data folder: ``EMPS_BENCHMARK_DIR`` or the shared data next to the repo."""
-    env = os.environ.get("EMPS_BENCHMARK_DIR")
-    repo = pathlib.Path(__file__).resolve().parents[1]
-    return pathlib.Path(env) if env else repo.parent / "shared" / "data" / "emps_benchmark"
+def shared_benchmark_dir() -> pathlib.Path:
+    """Return the project's shared copy of the EMPS benchmark (with its CSV), beside the repo."""
+    return pathlib.Path(__file__).resolve().parents[2] / "shared" / "data" / "emps_benchmark"
 
 
 def pytest_configure(config):

@@ -1,15 +1,16 @@
 """Acceptance tests of emps_identify: the EMPS benchmark's published IDIM-LS results and bags."""
 
+import hashlib
 import json
 import math
 import pathlib
 
 import numpy as np
 import pytest
-from conftest import benchmark_dir
+from conftest import shared_benchmark_dir
 
 from emps_control import identify
-from emps_control.config import load_params
+from emps_control.config import benchmark_file, load_params
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 LEAD = 0.004
@@ -19,16 +20,39 @@ LEAD = 0.004
 
 @pytest.fixture(scope="module")
 def benchmark():
-    """Identification result on DATA_EMPS.csv and the published values, or skip."""
-    folder = benchmark_dir()
-    csv, params = folder / "DATA_EMPS.csv", folder / "params.json"
-    if not csv.is_file() or not params.is_file():
-        pytest.skip(
-            f"EMPS benchmark data not found in {folder} (set EMPS_BENCHMARK_DIR to the folder "
-            "holding DATA_EMPS.csv and params.json)"
-        )
-    published = json.loads(params.read_text(encoding="utf-8"))
-    return identify.identify(identify.read_csv(csv)), published, csv
+    """Identification result on the shipped DATA_EMPS.mat, and the published values."""
+    record = identify.default_record()
+    published = json.loads(benchmark_file("params.json").read_text(encoding="utf-8"))
+    return identify.identify(identify.read_record(record)), published, record
+
+
+def test_shipped_record_is_the_benchmark_original():
+    """data/emps_benchmark holds the original .mat (its sha256) and the shared params.json."""
+    mat = benchmark_file("DATA_EMPS.mat")
+    digest, name = benchmark_file("SHA256SUMS").read_text(encoding="utf-8").split()
+    assert name == mat.name and hashlib.sha256(mat.read_bytes()).hexdigest() == digest
+    shared = shared_benchmark_dir()
+    if not shared.is_dir():
+        pytest.skip(f"{shared} absent: the shipped copy is checked against its own SHA256SUMS")
+    assert f"{digest}  {name}" in (shared / "SHA256SUMS").read_text(encoding="utf-8")
+    assert benchmark_file("params.json").read_bytes() == (shared / "params.json").read_bytes()
+
+
+def test_mat_reads_as_the_shared_csv():
+    """``read_record`` of the .mat gives exactly the CSV's columns (force = gtau * vir)."""
+    csv = shared_benchmark_dir() / "DATA_EMPS.csv"
+    if not csv.is_file():
+        pytest.skip(f"{csv} absent")
+    mat, table = identify.read_record(identify.default_record()), identify.read_csv(csv)
+    for name in ("t", "q", "force"):
+        np.testing.assert_array_equal(getattr(mat, name), getattr(table, name))
+
+
+def test_cli_defaults_to_the_shipped_record(capsys):
+    """``emps_identify`` without ``--data`` identifies the shipped record."""
+    assert identify.main([]) == 0
+    captured = capsys.readouterr()
+    assert "DATA_EMPS.mat" in captured.err and "Fc" in captured.out
 
 
 def _values(result, model):
@@ -77,8 +101,8 @@ def test_benchmark_asymmetric_parameters(benchmark):
 
 def test_benchmark_sign_before_decimation_matters(benchmark):
     """Taking the sign after decimating the velocity does not give the published Coulomb force."""
-    _, published, csv = benchmark
-    dq, ddq, force, _ = identify.preprocess(identify.read_csv(csv))
+    _, published, record = benchmark
+    dq, ddq, force, _ = identify.preprocess(identify.read_record(record))
     dec = [identify.decimate_matlab(x, 10) for x in (dq, ddq, force)]
     w = identify.regressor("symmetric", dec[0], dec[1])
     fit = identify.least_squares(w, dec[2], identify.MODELS["symmetric"])

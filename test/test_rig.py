@@ -6,7 +6,6 @@ import pathlib
 
 import numpy as np
 import pytest
-from conftest import benchmark_dir
 
 from emps_control import compensation, identify, rig
 from emps_control.config import load_params
@@ -22,19 +21,15 @@ OBSERVER_TARGET_PCT = 10.0
 
 
 @pytest.fixture(scope="module")
-def csv():
-    """Path of DATA_EMPS.csv, or skip."""
-    path = benchmark_dir() / "DATA_EMPS.csv"
-    if not path.is_file():
-        pytest.skip(f"EMPS benchmark data not found: {path} (set EMPS_BENCHMARK_DIR to the "
-                    "folder holding DATA_EMPS.csv)")
-    return path
+def record():
+    """Path of the shipped DATA_EMPS.mat."""
+    return identify.default_record()
 
 
 @pytest.fixture(scope="module")
-def data(csv):
+def data(record):
     """Read the benchmark recording."""
-    return rig.read_csv(csv)
+    return rig.read_record(record)
 
 
 @pytest.fixture(scope="module")
@@ -105,12 +100,12 @@ def test_mapping_is_a_rigid_body():
     assert rig.plant_params(params).gear_ratio == pytest.approx(1.0)
 
 
-def test_cli_json_and_plots(csv, tmp_path, capsys):
-    """``emps_rig_replay --data --lqg --json --plots`` reports and plots (on a 3 s excerpt)."""
+def test_cli_json_and_plots(data, tmp_path, capsys):
+    """``emps_rig_replay --data --lqg --json --plots`` reports and plots (on a 3 s excerpt CSV)."""
     excerpt = tmp_path / "excerpt.csv"
-    with open(csv, encoding="utf-8") as source, open(excerpt, "w", encoding="utf-8") as sink:
-        for _ in range(3001):
-            sink.write(source.readline())
+    columns = np.column_stack([data.t, data.q_ref, data.q, data.force])[:3000]
+    np.savetxt(excerpt, columns, delimiter=",", header="t_s,q_ref_m,q_meas_m,force_N",
+               comments="", fmt="%.17g")
     out, plots = tmp_path / "replay.json", tmp_path / "plots"
     status = rig.main(["--data", str(excerpt), "--lqg", "--json", str(out),
                        "--plots", str(plots)])
@@ -162,7 +157,7 @@ def _write_bag(path, t, q, motor_force, q_ref, t0=50.0):
             writer.write(ref, ns, store.serialize_cdr(msg, trajectory.__msgtype__))
 
 
-def test_bag_identify_then_replay(csv, data, tmp_path):
+def test_bag_identify_then_replay(data, tmp_path):
     """A bag of the simulated rig gives, via emps_identify --bag, parameters that replay.
 
     The first 7 s of the reference (every speed, both directions) drive the simulated rig; its
@@ -192,7 +187,7 @@ def test_bag_identify_then_replay(csv, data, tmp_path):
     assert flat["lqg.friction_model.ms_pos_init"] == pytest.approx(identified["rig.coulomb_pos"])
 
     report = tmp_path / "replay.json"
-    assert rig.main(["--data", str(csv), "--params", str(out), "--no-observer",
+    assert rig.main(["--params", str(out), "--no-observer",   # the shipped record
                      "--json", str(report)]) == 0
     replay = json.loads(report.read_text(encoding="utf-8"))["replay"]
     assert replay["force_error_pct"] <= FORCE_TARGET_PCT, replay

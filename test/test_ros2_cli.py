@@ -60,6 +60,14 @@ def test_pkg_prefix_share_holds_the_config(ros2_workspace):
     assert (ros2_workspace.share / "config" / "controller.yaml").is_file()
 
 
+def test_installed_tools_read_the_shipped_benchmark_record(ros2_workspace):
+    """``ros2 run emps_control emps_identify``: the record installed to share/ is found."""
+    result = ros2_workspace.ros2("run", "emps_control", "emps_identify", timeout=120)
+    assert result.returncode == 0, result.stdout + result.stderr
+    record = ros2_workspace.share / "data" / "emps_benchmark" / "DATA_EMPS.mat"
+    assert f"reading {record}" in result.stderr and "Fc" in result.stdout, result.stderr
+
+
 def test_topic_echo_and_hz_see_the_closed_loop(drive):
     """``ros2 topic echo --once`` shows a measurement; ``ros2 topic hz`` measures a running loop."""
     ws, group, _ = drive
