@@ -14,8 +14,11 @@ the plant, let the controller answer its last measurement, stop the recorder wit
 ``~/stop`` service (the bag is finalised) and the other nodes. The metrics come from the bag
 (read back with rosbags): the same arrays ``scenario.metrics`` computes the offline metrics
 from, so a lockstep run reproduces ``emps_evaluate`` of the same scenario and mode. A bag that
-misses a sample (a recorder subscription the publisher matched only after the start, seen on a
-heavily loaded machine) is recorded again on fresh nodes.
+misses a sample of measurement, command, reference, ground_truth or controller_state fails the
+run loudly (exit code 1, the missing samples and counts named; nothing is recorded again): the
+losses seen so far (issue 12) were tails cut off and gaps in the middle of a run, where the
+recorder fell behind the loop or was stopped before it had drained its subscriptions, never
+samples missing at the start.
 
 One more run shows adaptation: ``--adapt-cycles`` back-and-forth reversal motions in a row
 with ``injected`` compensation, adaptation switched on (and off at the end) through the
@@ -52,10 +55,8 @@ ADAPT_RUN = "adaptation"
 NODE_NAMES = ("plant_sim", "reference_generator", "controller", "recorder")
 RECORDED_TOPICS = tuple(load_config("recorder", "recorder")["topics"])  # config/recorder.yaml
 READY_TIMEOUT = 60.0      # s wall time for the nodes to start and discover each other
-ATTEMPTS = 3
 # s wall time after discovery, for the publishers' side to match the recorder too (a lost
-# discovery message is repaired at the next heartbeat); a bag that still misses a sample is
-# recorded again
+# discovery message is repaired at the next heartbeat)
 MATCH_MARGIN = 2.0
 SERVICE_TIMEOUT = 10.0
 MIN_RUN_TIMEOUT = 60.0    # s wall time a run may take at least (lockstep is slower than real time)
@@ -470,24 +471,18 @@ class Demo:
     def scenario_run(self, scenario: str, mode: str, label: str) -> dict:
         """One scenario in one mode on fresh nodes; returns the run's JSON entry.
 
-        A bag that misses a sample's measurement, reference or command (a subscription of the
-        recorder that the publisher matched only after the start, rare on a loaded machine) is
-        recorded again on fresh nodes, up to ``ATTEMPTS`` times.
+        A bag that misses a sample is an error (DemoError naming the samples), not recorded
+        again: the metrics would not be the run's.
         """
         name = f"{scenario}_{mode}"
         profile = self.setup.profile(scenario)
         samples = int(round(profile.duration / self.period)) + 1
         bag_dir = self.out / "bags" / name
-        for attempt in range(1, ATTEMPTS + 1):
-            data, info, codes, times = self._record(name, scenario, mode, samples,
-                                                    profile.duration)
-            if info["complete"]:
-                break
-            message = (f"{name}: the bag {bag_dir} misses samples of 0..{samples - 1}: "
-                       f"{info['missing']} (counts {info['counts']})")
-            if attempt == ATTEMPTS:
-                raise DemoError(message)
-            _log(f"{message}; recording again ({attempt + 1}/{ATTEMPTS})")
+        data, info, codes, times = self._record(name, scenario, mode, samples, profile.duration)
+        if not info["complete"]:
+            raise DemoError(f"{name}: the bag {bag_dir} misses samples of 0..{samples - 1} "
+                            f"(first missing per topic: {info['missing']}; message counts "
+                            f"{info['counts']}); node logs in {self.out / 'logs' / name}")
         bad = {node: code for node, code in codes.items() if code != 0}
         if bad:
             _log(f"{name}: nodes exited with {bad} (logs in {self.out / 'logs' / name})")
@@ -500,7 +495,7 @@ class Demo:
             "lockstep_misses": _count(info["plant_state"], "lockstep_misses"),
             "late_commands": _count(info["plant_state"], "late_commands"),
             "node_exit_codes": codes,
-            "attempts": attempt, "wall_time_s": times,
+            "wall_time_s": times,
         }
         self.traces[(scenario, mode, self.scale)] = (profile, data)
         misses = result["lockstep_misses"]

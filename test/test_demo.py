@@ -264,3 +264,22 @@ def test_ctrl_c_stops_everything_and_finalises_the_bag(tmp_path):
     # finalised: metadata.yaml written, readable with rosbags
     assert read_metadata(bag)["relative_file_paths"]
     read_bag(bag)
+
+
+def test_an_incomplete_bag_fails_the_run_loudly(monkeypatch, tmp_path):
+    """A bag missing samples: DemoError naming them, after one recording (none again)."""
+    setup = Setup.load()
+    args = type("Args", (), {"out": str(tmp_path)})()
+    runner = demo.Demo(args, setup, driver=None, env={})
+    recordings = []
+
+    def record(name, scenario, mode, samples, duration):
+        recordings.append(name)
+        info = {"complete": False, "missing": {"command": [412, 413]},
+                "counts": {"measurement": samples, "command": samples - 2}, "plant_state": {}}
+        return {}, info, {}, {}
+
+    monkeypatch.setattr(runner, "_record", record)
+    with pytest.raises(demo.DemoError, match=r"misses samples .*'command': \[412, 413\]"):
+        runner.scenario_run("reversal", MODE, "[1/1]")
+    assert recordings == [f"reversal_{MODE}"]
