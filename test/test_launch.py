@@ -160,8 +160,9 @@ def test_show_args_lists_every_argument_with_its_default(ros2_workspace):
 
 @pytest.mark.ros
 @pytest.mark.slow
-@pytest.mark.parametrize("arguments", ["", "namespace:=axis2 record:=true"],
-                         ids=["defaults", "namespace_record"])
+@pytest.mark.parametrize("arguments", [
+    "compensation:=injected profile:=reversal timing_mode:=lockstep",   # the README's
+    "namespace:=axis2 record:=true"], ids=["readme", "namespace_record"])
 def test_launch_testing(ros2_workspace, tmp_path, arguments):
     """``launch_test launch_tests/emps_launch.py``: up, loop runs, codes 0, the bag complete."""
     if "record:=true" in arguments:

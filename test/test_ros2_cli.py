@@ -8,7 +8,10 @@ recipe starts it; the parameter files are the installed ones, or edited copies o
 
 from __future__ import annotations
 
+import os
+import pathlib
 import re
+import subprocess
 
 import pytest
 import yaml
@@ -164,6 +167,24 @@ def test_ctrl_c_ends_ros2_run_with_code_0(drive):
     _, _, nodes = drive
     codes = {name: interrupt(process) for name, process in reversed(list(nodes.items()))}
     assert codes == dict.fromkeys(nodes, 0), codes
+
+
+def test_realtime_plant_at_real_time_priority(ros2_workspace, tmp_path):
+    """``ros2 run --prefix 'chrt -f 20' emps_control plant_sim ... timing_mode:=realtime``."""
+    ws = ros2_workspace
+    if subprocess.run(["chrt", "-f", "20", "true"], capture_output=True).returncode != 0:
+        pytest.skip("chrt -f 20 is not permitted here (needs root or CAP_SYS_NICE)")
+    with launching.node_group(env=ws.env, log_dir=tmp_path) as group:
+        plant = ws.start("run", "--prefix", "chrt -f 20", "emps_control", "plant_sim",
+                         "--ros-args", "-r", "__ns:=/rt", "-p", "timing_mode:=realtime",
+                         name="plant_rt", group=group)
+        assert plant.wait_for_log(r"ready: realtime", 60.0), plant.log_text()
+        pids = subprocess.run(["pgrep", "-g", str(plant.pid)], capture_output=True,
+                              text=True).stdout.split()
+        policies = {pid: os.sched_getscheduler(int(pid)) for pid in pids
+                    if "plant_sim" in pathlib.Path(f"/proc/{pid}/cmdline").read_text()}
+        assert os.SCHED_FIFO in policies.values(), policies
+        assert interrupt(plant) == 0, plant.log_text()[-2000:]
 
 
 # -- parameters from the command line and files, in a namespace ------------------------------
