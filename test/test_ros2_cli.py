@@ -74,8 +74,8 @@ def test_installed_tools_read_the_shipped_benchmark_record(ros2_workspace):
 def test_topic_echo_and_hz_see_the_closed_loop(drive):
     """``ros2 topic echo --once`` shows a measurement; ``ros2 topic hz`` measures a running loop."""
     ws, group, _ = drive
-    echo = ws.ros2("topic", "echo", "--once", "/measurement", "sensor_msgs/msg/JointState",
-                   timeout=60)
+    echo = ws.ros2("topic", "echo", "--once", "--no-daemon", "/measurement",
+                   "sensor_msgs/msg/JointState", timeout=60)
     assert echo.returncode == 0 and "carriage" in echo.stdout, echo.stdout + echo.stderr
     hz = ws.start("topic", "hz", "/measurement", "--window", "100", name="topic_hz",
                   group=group)
