@@ -38,21 +38,24 @@ lint: install
 	$(VENV)/bin/ruff check .
 
 # Regenerate requirements.txt from the current venv: every distribution that pip installed,
-# pinned exactly, less pip itself (pinned above), this package's editable install and the
-# *.egg-info records that the ROS wheels carry inside them (no index serves those names).
+# pinned exactly, less pip itself (pinned above), whatever was installed from a local folder
+# (this package's editable install; the ROS CLI and launch of ../shared/ros2_tools, which the
+# test set-up installs) and the *.egg-info records that the ROS wheels carry inside them (no
+# index serves those names).
 requirements:
 	@{ \
 	  echo "# Exact pins of the development/CI virtualenv (.venv), for 'make install'."; \
 	  echo "# Produced by 'make requirements' from a working .venv: every distribution pip"; \
-	  echo "# installed, as NAME==VERSION, without pip, the editable emps_control and the"; \
-	  echo "# egg-info records bundled inside the ROS wheels. Edit by installing into .venv,"; \
+	  echo "# installed, as NAME==VERSION, without pip, what came from a local folder (the"; \
+	  echo "# editable emps_control, ../shared/ros2_tools) and the egg-info records bundled"; \
+	  echo "# inside the ROS wheels. Edit by installing into .venv,"; \
 	  echo "# checking 'make test', then re-running 'make requirements'."; \
 	  $(VENV_PY) -c 'import importlib.metadata as m, json; \
 	rows = set(); \
 	[rows.add(d.metadata["Name"] + "==" + d.version) for d in m.distributions() \
 	 if (d.read_text("INSTALLER") or "").strip() == "pip" \
 	 and d.metadata["Name"].lower() not in ("pip", "emps-control", "emps_control") \
-	 and not json.loads(d.read_text("direct_url.json") or "{}").get("dir_info", {}).get("editable")]; \
+	 and "dir_info" not in json.loads(d.read_text("direct_url.json") or "{}")]; \
 	print("\n".join(sorted(rows, key=str.lower)))'; \
 	} > requirements.txt.new && mv requirements.txt.new requirements.txt
 
