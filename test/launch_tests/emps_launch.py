@@ -56,6 +56,10 @@ class TestLoopRuns(unittest.TestCase):
         """The nodes log "ready"; the measurement stamps advance on the sample grid to 0.3 s."""
         for node in ("plant_sim", "reference_generator", "controller"):
             proc_output.assertWaitFor(f"{node}]: ready", timeout=TIMEOUT)   # [ns.node]
+        if _arguments().get("record") == "true":
+            # the plant waits for the recorder, then the launch file starts it
+            proc_output.assertWaitFor("waiting for ~/start", timeout=TIMEOUT)
+            proc_output.assertWaitFor("success=True", timeout=TIMEOUT, stream="stdout")
         namespace = _arguments().get("namespace", "")
         rclpy.init()
         try:
@@ -105,5 +109,6 @@ class TestShutdown(unittest.TestCase):
         for topic, messages in bag.items():
             ks = [(m.header.stamp.sec * 10**9 + m.header.stamp.nanosec) // SAMPLE_NS
                   for _, m in messages]
+            # every sample from 0 to the last (a re-offered start-up sample may come twice)
             self.assertGreaterEqual(len(ks), LOOP_SAMPLES, topic)
-            self.assertEqual(ks, list(range(len(ks))), f"{topic}: samples missing")
+            self.assertEqual(sorted(set(ks)), list(range(max(ks) + 1)), f"{topic}: samples missing")
