@@ -158,12 +158,22 @@ def nodes(tmp_path, ros_domain_id):
 
 
 @pytest.fixture(scope="session")
-def ros2_workspace(tmp_path_factory, ros_domain_id):
-    """Yield the package built once per session with colcon, for the real ``ros2`` (or skip)."""
+def colcon_workspace(tmp_path_factory):
+    """Return the root of a workspace where colcon built the package, once per session."""
+    import ros2_cli
+
+    root = tmp_path_factory.mktemp("ros2_ws")
+    ros2_cli.build(root)
+    return root
+
+
+@pytest.fixture(scope="session")
+def ros2_workspace(colcon_workspace, ros_domain_id):
+    """Yield the session's colcon build, driven by the real ``ros2`` (or skip without it)."""
     import ros2_cli
 
     ros2_cli.install_tools()
-    workspace = ros2_cli.Workspace(tmp_path_factory.mktemp("ros2_ws"))
+    workspace = ros2_cli.Workspace(colcon_workspace)
     try:
         yield workspace
     finally:

@@ -3,11 +3,12 @@
 The tools (``ros2``, ``launch``, ``launch_testing``) come from ``../shared/ros2_tools``, installed
 into this interpreter's environment by its ``install.sh``; where that folder is absent the tests
 that need them skip and say so. The package is built once per test session with
-``colcon build --packages-select emps_control`` in a temporary workspace (``ros2_workspace``
-in conftest.py), and every command runs in the environment ``source install/setup.bash``
-gives, with the virtualenv as the underlay (it plays ``/opt/ros/jazzy``) and the session's own
-ROS graph (``launching.ros_env``). ``ros2`` never starts its daemon here (``--no-daemon``
-where a verb has it; the session stops any daemon of its domain at the end).
+``colcon build --packages-select emps_control`` in a temporary workspace (``colcon_workspace``
+in conftest.py, shared with test_package_layout.py), and every command runs in the environment
+``source install/setup.bash`` gives, with the virtualenv as the underlay (it plays
+``/opt/ros/jazzy``) and the session's own ROS graph (``launching.ros_env``). ``ros2`` never
+starts its daemon here (``--no-daemon`` where a verb has it; the session stops any daemon of
+its domain at the end).
 """
 
 from __future__ import annotations
@@ -81,7 +82,7 @@ class Workspace:
 
     def __init__(self, root: pathlib.Path):
         self.root = root
-        self.install = build(root)
+        self.install = root / "install"     # built by build(root)
         self.prefix = self.install / PACKAGE
         self.share = self.prefix / "share" / PACKAGE
         self.config = self.share / "config"

@@ -1,8 +1,8 @@
 """The package's manifest, and the install layout a real ``colcon build`` gives ``ros2 run``.
 
-The colcon build runs once per module, entirely under pytest's temporary directory (build, install
-and log bases), with the interpreter that runs the tests, so the installed scripts use the same
-virtualenv (and its ROS 2 wheels) as everything else.
+The colcon build is the session's (conftest ``colcon_workspace``: a copy of the source built
+under pytest's temporary directory), with the interpreter that runs the tests, so the installed
+scripts use the same virtualenv (and its ROS 2 wheels) as everything else.
 """
 
 from __future__ import annotations
@@ -18,7 +18,6 @@ from catkin_pkg.package import parse_package
 
 REPO = pathlib.Path(__file__).resolve().parent.parent
 PACKAGE = "emps_control"
-BIN = pathlib.Path(sys.executable).parent
 
 EXECUTABLES = {
     "plant_sim": "emps_plant_sim.node:main",
@@ -91,48 +90,17 @@ def test_resource_marker_and_license_exist():
 
 
 @pytest.fixture(scope="module")
-def colcon_install(tmp_path_factory):
-    """Build the package with colcon into a temporary workspace; return the package prefix."""
-    root = tmp_path_factory.mktemp("colcon")
-    colcon = BIN / "colcon"
-    assert colcon.is_file(), f"colcon is not installed next to {sys.executable}"
-    litter_before = {name for name in BUILD_LITTER if (REPO / name).exists()}
-    env = dict(os.environ)
-    env["COLCON_HOME"] = str(root / "colcon_home")  # no user defaults/mixins
-    env.pop("COLCON_DEFAULTS_FILE", None)
-    env["PYTHONDONTWRITEBYTECODE"] = "1"
-    cmd = [
-        sys.executable,
-        str(colcon),
-        "--log-base",
-        str(root / "log"),
-        "build",
-        "--base-paths",
-        str(REPO),
-        "--packages-select",
-        PACKAGE,
-        "--build-base",
-        str(root / "build"),
-        "--install-base",
-        str(root / "install"),
-        "--event-handlers",
-        "console_direct+",
-    ]
-    result = subprocess.run(
-        cmd,
-        cwd=root,
-        env=env,
-        stdin=subprocess.DEVNULL,
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
-    assert result.returncode == 0, f"colcon build failed:\n{result.stdout}\n{result.stderr}"
-    litter_after = {name for name in BUILD_LITTER if (REPO / name).exists()}
-    assert litter_after == litter_before, f"colcon wrote into the repo: {litter_after}"
-    prefix = root / "install" / PACKAGE
-    assert prefix.is_dir(), result.stdout
+def colcon_install(colcon_workspace):
+    """Return the package prefix of the session's colcon build (conftest ``colcon_workspace``)."""
+    prefix = colcon_workspace / "install" / PACKAGE
+    assert prefix.is_dir(), f"colcon installed nothing into {prefix}"
     return prefix
+
+
+def test_colcon_build_leaves_the_source_tree_clean(colcon_workspace):
+    """The build ran in its own workspace: no build, install or log folder in the repo."""
+    litter = [name for name in BUILD_LITTER if (REPO / name).exists()]
+    assert not litter, f"build output in the repo: {litter}"
 
 
 def test_ros2_run_executables(colcon_install):
@@ -175,6 +143,8 @@ def test_ament_index_and_share(colcon_install):
     expected_config = _file_names(REPO / "config", "*.yaml")
     assert expected_config, "config/ holds no *.yaml"
     assert _file_names(share / PACKAGE / "config", "*.yaml") == expected_config
+    assert _file_names(share / PACKAGE / "data" / "emps_benchmark", "*") == \
+        _file_names(REPO / "data" / "emps_benchmark", "*")
     expected_launch = _file_names(REPO / "launch", "*.launch.py")
     if expected_launch:
         assert _file_names(share / PACKAGE / "launch", "*.launch.py") == expected_launch
