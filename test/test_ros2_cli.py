@@ -154,7 +154,8 @@ def test_integer_for_a_double_with_param_set(drive):
 def test_topic_pub_of_a_bad_measurement_is_rejected(drive):
     """``ros2 topic pub --once /measurement ... "{}"``: rejected and warned, the nodes live on."""
     ws, _, nodes = drive
-    result = ws.ros2("topic", "pub", "--once", "-w", "1", "/measurement",
+    # -w 2: both loop readers (controller, reference_generator) matched before it publishes
+    result = ws.ros2("topic", "pub", "--once", "-w", "2", "/measurement",
                      "sensor_msgs/msg/JointState", "{}")
     assert result.returncode == 0, result.stdout + result.stderr
     assert nodes["controller"].wait_for_log(r"rejected .*measurement", 10.0), \
