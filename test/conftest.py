@@ -26,11 +26,9 @@ def session_domain_id() -> int:
     return low + os.getpid() % (high - low + 1)
 
 
-def benchmark_dir() -> pathlib.Path:
-    """EMPS benchmark data folder: ``EMPS_BENCHMARK_DIR`` or the shared data next to the repo."""
-    env = os.environ.get("EMPS_BENCHMARK_DIR")
-    repo = pathlib.Path(__file__).resolve().parents[1]
-    return pathlib.Path(env) if env else repo.parent / "shared" / "data" / "emps_benchmark"
+def shared_benchmark_dir() -> pathlib.Path:
+    """Return the project's shared copy of the EMPS benchmark (with its CSV), beside the repo."""
+    return pathlib.Path(__file__).resolve().parents[2] / "shared" / "data" / "emps_benchmark"
 
 
 def pytest_configure(config):
@@ -157,3 +155,26 @@ def nodes(tmp_path, ros_domain_id):
         finally:
             group.stop_all()
             print(group.logs())
+
+
+@pytest.fixture(scope="session")
+def colcon_workspace(tmp_path_factory):
+    """Return the root of a workspace where colcon built the package, once per session."""
+    import ros2_cli
+
+    root = tmp_path_factory.mktemp("ros2_ws")
+    ros2_cli.build(root)
+    return root
+
+
+@pytest.fixture(scope="session")
+def ros2_workspace(colcon_workspace, ros_domain_id):
+    """Yield the session's colcon build, driven by the real ``ros2`` (or skip without it)."""
+    import ros2_cli
+
+    ros2_cli.install_tools()
+    workspace = ros2_cli.Workspace(colcon_workspace)
+    try:
+        yield workspace
+    finally:
+        workspace.stop_daemon()
