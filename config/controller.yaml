@@ -16,14 +16,14 @@
                                     # design_delay (emps_design_report) and a stable loop while
                                     # the screw sticks (a loose twist makes the motor chatter
                                     # against a stuck screw)
-      position_tolerance: 1.0e-5    # m, carriage position error
+      position_tolerance: 2.0e-5    # m, carriage position error
       twist_tolerance: 0.005        # rad, coupling twist
       motor_velocity_tolerance: 5.0   # rad/s
       screw_velocity_tolerance: 5.0   # rad/s
-      torque_tolerance: 0.05        # N m, motor torque
+      torque_tolerance: 0.01        # N m, motor torque
       control_tolerance: 2.0        # V, servo voltage: a loop slow enough for the delay
     lqe:                            # Kalman filter noise model (standard deviations per sample)
-      motor_torque_noise: 2.0e-2    # N m, at the motor torque, where the command enters: 10x
+      motor_torque_noise: 1.0e-2    # N m, at the motor torque, where the command enters: 5x
                                     # the current loop's ripple, as loop transfer recovery at
                                     # the plant input (the paper's LQG/LTR): it brings the
                                     # loop's margins near the LQR loop's

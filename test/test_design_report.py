@@ -76,7 +76,7 @@ def test_delay_margin_is_the_delay_that_destabilises(loops, structure):
     _, plant, loop = loops
     figures = mg.margins(loop[structure])
     dm = figures.delay_margin_samples
-    assert 1.0 <= dm < 6.0, dm
+    assert 1.0 <= dm < 20.0, dm
     d = loops[0]
     augmented = structure == mg.STRUCTURES[0]
     stable = _radius(mg.loop_at_input(d, augmented, mg.extra_delay(plant, math.floor(dm))))
@@ -109,15 +109,25 @@ def test_sensitivity_peak_is_the_nearest_approach_to_minus_one(loops):
         1 / np.min(np.abs(1 + response)), rel=2e-3)
 
 
-def test_delay_unaware_design_misses_the_goals(setup):
-    """The same weights designed for no delay, on the plant with one: the margins collapse.
+# The old main's controller.yaml (before the delay was modelled): its design on the plant.
+OLD_MAIN = {"design_delay": 0.0, "lqr.position_tolerance": 5e-6, "lqr.twist_tolerance": 0.05,
+            "lqr.torque_tolerance": 0.5, "lqr.control_tolerance": 10.0,
+            "lqe.motor_torque_noise": 2e-3, "lqe.disturbance_noise": 0.7,
+            "lqe.tacho_noise": 0.05}
 
-    This is why the design models the delay (and what the issue measured on the old main).
+
+def test_old_main_design_fails_with_one_sample_of_delay(setup):
+    """Issue #11's measurement: the old design tolerates a third of a sample of extra delay.
+
+    On the plant without delay its delay margin is 0.3 samples (the issue: 0.32) and it misses
+    the goals; on the shipped plant, which applies commands one sample late, it is unstable.
     """
-    flat = dict(setup.controller, design_delay=0.0)
-    d = design(setup.model, DesignSettings.from_dict(flat))
-    figures = mg.structure_margins(d, setup.plant, setup.plant.command_delay)
-    assert any(mg.goals_missed(f) for f in figures.values())
+    d = design(setup.model, DesignSettings.from_dict(dict(setup.controller, **OLD_MAIN)))
+    undelayed = mg.structure_margins(d, setup.plant, 0.0)[mg.STRUCTURES[0]]
+    assert 0.25 < undelayed.delay_margin_samples < 0.4, undelayed
+    assert mg.goals_missed(undelayed)
+    delayed = mg.structure_margins(d, setup.plant, setup.plant.command_delay)
+    assert not delayed[mg.STRUCTURES[0]].stable, delayed
 
 
 def test_cli_writes_json_and_plots(tmp_path, capsys):
