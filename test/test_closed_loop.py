@@ -113,8 +113,8 @@ def test_control_signal_is_quiet_at_rest(rest, mode):
 
 
 @pytest.mark.xfail(strict=True, reason=(
-    "the slower, robust loop lets linear stick 2-3 counts off inside the stiction band: it "
-    "ends within one count in 7 of 15 runs (5 seeds x 3 scenarios)"))
+    "the slower, robust loop lets linear stick up to 5 counts off inside the stiction band: "
+    "it ends within one count in 8 of 15 runs (5 seeds x 3 scenarios)"))
 def test_linear_ends_within_one_count_after_every_run(rest):
     """Linear ends within one count of the reference, with no limit cycle, in every run."""
     for m in rest["linear"]:
@@ -122,8 +122,8 @@ def test_linear_ends_within_one_count_after_every_run(rest):
 
 
 @pytest.mark.xfail(strict=True, reason=(
-    "the LTR tuning's slow (~7 Hz) observer mode: linear has not reached the band 100 ms "
-    "after the 150 N step (it stays 1-2 counts off until ~200 ms)"))
+    "the robust tuning's slow position loop (11.5 Hz state-feedback poles): linear has not "
+    "reached the band 100 ms after the 150 N step"))
 def test_linear_settles_within_the_window_of_every_scenario(nominal):
     """Linear reaches the one-count band within each scenario's window and stays there."""
     for scenario in SCENARIOS:
@@ -169,8 +169,8 @@ def test_injected_peak_after_the_load_step_meets_the_aim(nominal):
 
 @pytest.mark.xfail(strict=True, reason=(
     "with the loop-transfer-recovered observer the mode that disturbance_bandwidth_scale moves "
-    "(51.7 Hz) no longer sets the friction estimate's speed (a ~7 Hz mode does): halving it "
-    "changes linear's IAE by 0.97x, not > 1.2x; the paper's figs. 17-18 are not reproduced"))
+    "(51.9 Hz) no longer sets the friction estimate's speed (a 13.7 Hz mode does): halving it "
+    "changes linear's IAE by 1.06x, not > 1.2x; the paper's figs. 17-18 are not reproduced"))
 def test_reduced_disturbance_bandwidth_hurts_linear_not_injected(setup):
     """Adapted M_S+-; scale 0.5 (figs. 17-18): linear degrades markedly, injected marginally."""
     ratios = {}
@@ -229,7 +229,7 @@ def _plant_friction_near_zero(setup):
 
 @pytest.mark.xfail(strict=True, reason=(
     "the slower observer lags the friction during the final deceleration: M_S+ converges to "
-    "0.0349 N m, 3 % below the Coulomb level 0.036 the rule should find"))
+    "0.0354-0.0360 N m, up to 1.7 % below the Coulomb level 0.036 the rule should find"))
 @pytest.mark.parametrize("factor", [0.5, 1.5])
 def test_adaptation_converges_to_sliding_friction_near_zero_velocity(setup, factor):
     """The rule adds the mean x_ed = F - M_S while sliding slowly, so M_S -> F(v -> 0).
@@ -485,7 +485,7 @@ def test_one_sample_more_plant_delay_than_designed_stays_bounded(late_plant_runs
 
 @pytest.mark.xfail(strict=True, reason=(
     "with the plant one sample later than designed Coulomb friction sustains a limit cycle at "
-    "rest in every compensating mode: 4-10 um residual, 70-150 count changes in 300 ms "
+    "rest in every compensating mode: 5-15 um residual, 59-163 count changes in 300 ms "
     "(README, 'Plant delay one sample longer than designed')"))
 def test_one_sample_more_plant_delay_leaves_no_limit_cycle_above_one_count(late_plant_runs):
     """Issue #11.7: ... and rests with no limit cycle larger than one count."""
