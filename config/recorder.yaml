@@ -9,7 +9,11 @@ recorder:
                                 # "" = bags/<YYYY_MM_DD-HH_MM_SS> in the working directory
     discovery_timeout: 5.0      # s to wait for all topics' publishers before warning about the
                                 # missing ones (a topic that appears later is still recorded)
-    queue_depth: 1000           # subscription keep-last depth: lockstep bursts are not dropped
+    queue_depth: 1000           # keep-last depth of a best-effort subscription (a reliable one
+                                # keeps all: flow control, the writers wait for the recorder)
+    drain_quiet: 0.2            # s: on stop, a topic quiet this long has delivered all it sent
+    drain_timeout: 5.0          # s: on stop, give up waiting for the topics after this long and
+                                # report the ones not drained
     chunk_size: 262144          # bytes per MCAP chunk; a crash loses at most the chunk in progress
     flush_period: 1.0           # s (steady time): also close the chunk in progress this often,
                                 # so a crash loses at most this much; 0 disables

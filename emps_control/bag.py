@@ -298,6 +298,8 @@ class BagWriter:
         self.mcap_path = self.path / f"{self.path.name}_0.mcap"
         self.metadata_path = self.path / "metadata.yaml"
         self.topics: dict[str, BagTopic] = {}
+        # metadata.yaml's custom_data (string -> string, as rosbag2): e.g. the recorder's report
+        self.custom_data: dict[str, str] = {}
         self.closed = False
         self._schemas: dict[str, int] = {}
         self._start_ns: int | None = None
@@ -476,7 +478,7 @@ class BagWriter:
                     "message_count": count,
                 }
             ],
-            "custom_data": None,
+            "custom_data": dict(self.custom_data) or None,
             "ros_distro": self.ros_distro,
         }
 

@@ -54,19 +54,20 @@ is remapped per drive with ``-r /clock:=clock``) and QoS:
 ================  ===================================  ====================================
 topic             type                                 QoS
 ================  ===================================  ====================================
-``measurement``   sensor_msgs/JointState (out)         reliable, keep last 1000, volatile
+``measurement``   sensor_msgs/JointState (out)         reliable, keep all, volatile
 ``command``       sensor_msgs/JointState (in)          reliable, keep last 10, volatile
-``ground_truth``  sensor_msgs/JointState (out)         reliable, keep last 1000, volatile
+``ground_truth``  sensor_msgs/JointState (out)         reliable, keep all, volatile
 ``plant_state``   diagnostic_msgs/DiagnosticArray      reliable, keep last 1, transient local
-``/clock``        rosgraph_msgs/Clock (out)            best effort, keep last 1, volatile
+``/clock``        rosgraph_msgs/Clock (out)            reliable, keep all, volatile
 ================  ===================================  ====================================
 
-Lockstep must lose nothing, hence reliable loop topics; their writers keep 1000 samples (an
-observer that lags loses nothing), the loop's readers 10 (a lagging node drops stale samples;
-see ``LOOP_QOS`` in ``nodes/common.py``). ``/clock`` uses rclcpp's ``ClockQoS``:
-rclpy's ``TimeSource`` subscribes best effort with depth 1, which matches it (and would also
-match a reliable publisher; best effort keeps a slow sim-time subscriber from costing the
-loop anything). ``ground_truth`` and ``/clock`` are volatile, so a sample nobody subscribes to
+Lockstep must lose nothing, hence reliable loop topics; their writers keep all samples until
+every reliable reader has them (a recorder that lags holds the loop back instead of losing
+samples), the loop's readers 10 (a lagging node drops stale samples; see ``LOOP_QOS`` in
+``nodes/common.py``). ``/clock`` is reliable keep-all too, so that a recorder gets every tick;
+rclpy's ``TimeSource`` subscribes best effort with depth 1, which matches it and costs the
+loop nothing (a best-effort reader never holds a writer back). ``ground_truth`` and
+``/clock`` are volatile, so a sample nobody subscribes to
 could never be received: it is not built or sent (:func:`~emps_control.nodes.common.listened`),
 and an unobserved plant costs the loop nothing for them. ``plant_state`` is latched so a late
 subscriber gets the current state; it is published every 0.5 s of wall time and at start,
@@ -90,7 +91,6 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
@@ -106,7 +106,6 @@ from emps_control.nodes.common import (
     node_defaults,
     ns_of,
     quiet_on_shutdown,
-    reliable_qos,
     run_node,
     stamp_of,
 )
@@ -118,10 +117,8 @@ from .simulator import PlantSimulator
 NODE_NAME = "plant_sim"
 CONFIG = "plant"
 TIMING_MODES = ("lockstep", "realtime")
-TRACE_QOS = reliable_qos(1000)   # ground_truth
-CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                       reliability=ReliabilityPolicy.BEST_EFFORT,
-                       durability=DurabilityPolicy.VOLATILE)
+TRACE_QOS = LOOP_QOS   # ground_truth: flow-controlled as the loop topics
+CLOCK_QOS = LOOP_QOS    # /clock: reliable keep-all, so a recorder gets every tick
 STATE_PERIOD = 0.5      # s wall time between plant_state messages
 AUTOSTART_POLL = 0.05   # s wall time between checks whether the loop is closed
 REOFFER_PERIOD = 0.1    # s wall time between offers of the first sample until it is answered

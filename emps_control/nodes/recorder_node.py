@@ -4,21 +4,45 @@ There is no rosbag2 in the wheel-based install. This node discovers each topic's
 publishers' QoS from the graph, subscribes with ``raw=True`` (the CDR bytes are stored as they
 come, nothing is deserialised) and writes them with :class:`emps_control.bag.BagWriter`: log time
 is the receive time on the node's clock (sim time with ``use_sim_time``, 0 until the first clock
-message), publish time the message's header stamp when it has one. Subscriptions are keep-last
-(``queue_depth``), reliable / transient-local only if all publishers offer it. The bag is
-finalised on SIGINT, SIGTERM, external shutdown and the ``~/stop`` service; an unusable
-``output_dir`` is an error at start (exit code 1), not mid-run.
+message), publish time the message's header stamp when it has one. The bag is finalised on
+SIGINT, SIGTERM, external shutdown and the ``~/stop`` service; an unusable ``output_dir`` is an
+error at start (exit code 1), not mid-run.
+
+Nothing is lost silently (issue #12):
+
+* Flow control. A topic whose publishers all offer reliable is subscribed reliable keep-all, and
+  the loop's writers are reliable keep-all (``LOOP_QOS``): a sample stays in the writer until
+  the recorder's reader has it, so a recorder that falls behind makes ``publish`` wait (the
+  lockstep loop slows down) instead of a keep-last history overwriting it. Keep-last queues of
+  1000 on both ends were what lost samples before: a recorder 1000 samples behind (about 1 s of
+  a loaded lockstep loop) lost the oldest on every topic at once.
+* Off the executor. A thread of its own takes every queued message of all subscriptions in
+  each pass (polled, see ``TAKE_POLL``) and writes them; the executor only serves ``~/stop``,
+  discovery and the logs. The subscriptions belong to a hidden node (``_<name>_take``) that no
+  executor spins, so nothing else takes their messages.
+* Counted. Each message carries its writer's publication sequence number; a jump is a lost
+  sample, counted per topic, warned about at once and reported in the progress log, the
+  ``~/stop`` response and ``metadata.yaml`` (``custom_data``). With several publishers on one
+  topic the numbers interleave, so the count is only made for topics with one publisher.
+* Drained. ``~/stop`` and a signal first take what the subscriptions still hold and wait (up
+  to ``drain_timeout``) until each topic either delivered a sample its publisher sent after the
+  stop (so, reliable and in order, every earlier one has arrived) or has been quiet for
+  ``drain_quiet`` (its publisher stopped or is gone); samples sent after the stop are not
+  written. ``~/stop`` answers ``success: false`` if a sample was lost or a topic did not drain.
 """
 
 from __future__ import annotations
 
-import functools
+import dataclasses
 import importlib
+import json
+import threading
 import time
 
 import rclpy
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.qos import (
     DurabilityPolicy,
     HistoryPolicy,
@@ -55,8 +79,12 @@ PARAMETERS = {
     "discovery_timeout": Spec("Seconds to wait for the publishers of all topics before warning "
                               "about the missing ones; a topic whose publisher appears later "
                               "is still recorded.", 0.0, 3600.0),
-    "queue_depth": Spec("Subscription keep-last depth; deep so that bursts in lockstep are not "
-                        "dropped.", 1, 100000),
+    "queue_depth": Spec("Keep-last depth of a best-effort subscription (reliable ones keep "
+                        "all, with flow control).", 1, 100000),
+    "drain_quiet": Spec("On stop: a topic with no new message for this long (s) has delivered "
+                        "all its publishers sent.", 0.01, 60.0),
+    "drain_timeout": Spec("On stop: give up waiting for the topics after this long (s) and "
+                          "report the ones not drained.", 0.0, 600.0),
     "chunk_size": Spec("MCAP chunk size in bytes; a chunk goes to disk when full, so a crash "
                        "loses at most the chunk in progress.", 1024, 64 * 1024 * 1024),
     "flush_period": Spec("Also close the chunk in progress at least this often (s, steady "
@@ -68,6 +96,11 @@ PARAMETERS = {
 }
 DISCOVERY_PERIOD = 0.1
 STOP_EXIT_DELAY = 0.5
+# s: the take thread sleeps this long when all queues were empty. Polled, not a wait set: an
+# rcl wait set over these subscriptions, waited on in this thread, crashed in rmw_fastrtps'
+# __rmw_wait (SIGSEGV, gdb) once a remote publisher matched. 1 kHz of empty takes is ~1 % CPU.
+TAKE_POLL = 0.001
+GAPS_KEPT = 20      # per topic: the first gaps are listed in the report, all are counted
 
 
 class RecorderError(RuntimeError):
@@ -83,16 +116,155 @@ def subscription_qos(offers: list, depth: int) -> QoSProfile:
     """Return a QoS that connects to all offering publishers, as rosbag2 adapts it.
 
     Reliable / transient-local only if every publisher offers it (else best-effort / volatile,
-    which match everybody); keep-last with a deep queue so lockstep bursts are not dropped.
+    which match everybody). Reliable is keep-all: the reader never drops a sample it has not
+    handed over, and a full reader holds the writers back (flow control). Best effort is
+    keep-last ``depth``: nothing can hold its writers back anyway.
     """
     reliable = all(o.reliability == ReliabilityPolicy.RELIABLE for o in offers)
     latched = all(o.durability == DurabilityPolicy.TRANSIENT_LOCAL for o in offers)
     return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST,
+        history=HistoryPolicy.KEEP_ALL if reliable else HistoryPolicy.KEEP_LAST,
         depth=depth,
         reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
         durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
     )
+
+
+@dataclasses.dataclass
+class TopicTally:
+    """What one topic delivered: messages written, and holes in its writer's sequence numbers."""
+
+    publishers: int = 1       # sequence numbers are checked only with exactly one
+    lost: int = 0
+    gaps: list = dataclasses.field(default_factory=list)   # [first missing, count], first few
+    after_stop: int = 0       # sent after the stop: not written
+    past_cut: bool = False    # a sample sent after the stop arrived: all earlier ones did
+    last_seq: int | None = None
+    last_arrival: float = 0.0  # monotonic s
+
+    def count(self, seq: int | None) -> int:
+        """Take note of sequence number ``seq``; return how many were skipped before it."""
+        last, self.last_seq = self.last_seq, seq
+        if seq is None or last is None or self.publishers != 1 or seq <= last:
+            return 0      # first of a stream (also a restarted publisher): nothing to compare
+        missing = seq - last - 1
+        if missing:
+            self.lost += missing
+            if len(self.gaps) < GAPS_KEPT:
+                self.gaps.append([last + 1, missing])
+        return missing
+
+    def report(self, messages: int, drained: bool) -> dict:
+        """Return the per-topic entry of the recording report."""
+        entry = {"messages": messages, "lost": self.lost, "drained": drained}
+        if self.gaps:
+            entry["gaps"] = [list(gap) for gap in self.gaps]
+        if self.publishers != 1:
+            entry["publishers"] = self.publishers
+        if self.after_stop:
+            entry["sent_after_stop"] = self.after_stop
+        return entry
+
+
+class TakeLoop:
+    """The thread that takes every message of the recorded subscriptions and writes it.
+
+    Each pass takes every queued message of every subscription and writes the batch under
+    ``lock``; it sleeps ``TAKE_POLL`` only when all queues were empty. The
+    subscriptions must belong to a node no executor spins, or it would take them too.
+    """
+
+    def __init__(self, writer: BagWriter, clock, flush_period: float, on_error, on_gap):
+        self._writer = writer
+        self._clock = clock
+        self._flush_period = flush_period
+        self._on_error = on_error
+        self._on_gap = on_gap
+        self.lock = threading.Lock()
+        self.tallies: dict[str, TopicTally] = {}
+        self._subscriptions: dict[str, object] = {}
+        self._cut_ns: int | None = None     # system time of the stop; None while recording
+        self._stop = threading.Event()    # set to end the sleep between polls early
+        self._thread = threading.Thread(target=self._run, name="recorder_take", daemon=True)
+        self._thread.start()
+
+    def add(self, topic: str, subscription, publishers: int) -> None:
+        """Start taking ``subscription``'s messages, written to bag topic ``topic``."""
+        with self.lock:
+            self.tallies[topic] = TopicTally(publishers=publishers)
+            self._subscriptions[topic] = subscription
+
+    def drain(self, quiet: float, timeout: float) -> list[str]:
+        """Take until every topic is drained (see the module docstring); stop the thread.
+
+        Returns the topics that were not drained within ``timeout``. Idempotent.
+        """
+        if self._cut_ns is None:
+            self._cut_ns = time.time_ns()
+            self._cut_mono = time.monotonic()
+            self._quiet = quiet
+            self._deadline = self._cut_mono + timeout
+            self._stop.set()
+        self._thread.join()
+        return self.undrained()
+
+    def undrained(self) -> list[str]:
+        """Return the topics not known to have delivered everything sent before the stop."""
+        if self._cut_ns is None:
+            return list(self.tallies)
+        now = time.monotonic()
+        return [topic for topic, tally in self.tallies.items()
+                if not (tally.past_cut or now - max(tally.last_arrival, self._cut_mono)
+                        >= self._quiet)]
+
+    def _run(self) -> None:
+        next_flush = time.monotonic() + self._flush_period
+        try:
+            while True:
+                took = self._take_all()
+                now = time.monotonic()
+                if self._flush_period > 0 and now >= next_flush:
+                    next_flush = now + self._flush_period
+                    with self.lock:
+                        self._writer.flush()
+                if self._cut_ns is not None and (not self.undrained() or now > self._deadline):
+                    return
+                if not took:
+                    self._stop.wait(TAKE_POLL)
+        except BagError as exc:
+            self._on_error(str(exc))
+
+    def _take_all(self) -> bool:
+        """Take and write every queued message; return whether there was any."""
+        took = False
+        with self.lock:
+            subscriptions = list(self._subscriptions.items())
+        sim_time = self._clock.ros_time_is_active
+        for topic, subscription in subscriptions:
+            tally = self.tallies[topic]
+            batch = []
+            while True:
+                taken = subscription.handle.take_message(subscription.msg_type, True)
+                if taken is None:
+                    break
+                data, info = taken
+                if self._cut_ns is not None and info["source_timestamp"] > self._cut_ns:
+                    tally.past_cut = True
+                    tally.after_stop += 1
+                    continue
+                log_ns = self._clock.now().nanoseconds if sim_time \
+                    else info["received_timestamp"]
+                batch.append((data, log_ns))
+                missing = tally.count(info["publication_sequence_number"])
+                if missing:
+                    self._on_gap(topic, missing, tally)
+            if batch:
+                took = True
+                tally.last_arrival = time.monotonic()
+                with self.lock:
+                    for data, log_ns in batch:
+                        self._writer.write(topic, data, log_ns)
+        return took
 
 
 class RecorderNode(Node):
@@ -111,18 +283,22 @@ class RecorderNode(Node):
             raise RecorderError("parameter 'topics' is empty: nothing to record")
         self.queue_depth = int(param("queue_depth").value)
         self.discovery_timeout = float(param("discovery_timeout").value)
+        self.drain_quiet = float(param("drain_quiet").value)
+        self.drain_timeout = float(param("drain_timeout").value)
         output_dir = str(param("output_dir").value) or str(default_bag_path())
         self.done = Future()
         self.exit_code = 0
-        self._recorded_subs: dict[str, object] = {}
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._started = time.monotonic()
         self._warned_missing = False
         self._warned_types: set[str] = set()
+        self._warned_gaps: set[str] = set()
+        self._undrained: list[str] | None = None    # set by the drain at the stop
         try:
             self.writer = BagWriter(output_dir, chunk_size=int(param("chunk_size").value))
         except BagError as exc:
             raise RecorderError(str(exc)) from None
+        self._take_node = None
         try:
             self._start()
         except BaseException:   # whatever it is: leave a finalised (empty) bag
@@ -130,7 +306,7 @@ class RecorderNode(Node):
             raise
 
     def _start(self) -> None:
-        """Discover, flush, log and serve ~/stop (apart, so that any failure closes the bag)."""
+        """Discover, take, log and serve ~/stop (apart, so that any failure closes the bag)."""
         # fully qualified, remapped name (what the graph and the bag show) -> requested name
         self._pending: dict[str, str] = {}
         for name in self.topics:
@@ -138,11 +314,17 @@ class RecorderNode(Node):
         self.get_logger().info(
             f"recording to {self.writer.path}; waiting for publishers of "
             f"{', '.join(self._pending)}")
+        # No executor spins this node: the take thread alone takes its subscriptions' messages.
+        # Its own arguments, so that a __node remap does not rename it; topics come resolved.
+        self._take_node = rclpy.create_node(
+            f"_{self.get_name()}_take", namespace=self.get_namespace(), context=self.context,
+            use_global_arguments=False, enable_rosout=False, start_parameter_services=False,
+            parameter_overrides=[Parameter("start_type_description_service", value=False)])
+        self.take_loop = TakeLoop(self.writer, self.get_clock(),
+                                  float(self.get_parameter("flush_period").value),
+                                  self._on_take_error, self._on_gap)
         self._discovery_timer = self.create_timer(DISCOVERY_PERIOD, self._discover,
                                                   clock=self._steady)
-        flush_period = float(self.get_parameter("flush_period").value)
-        if flush_period > 0:
-            self.create_timer(flush_period, self._flush, clock=self._steady)
         progress_period = float(self.get_parameter("progress_period").value)
         if progress_period > 0:
             self.create_timer(progress_period, self._log_progress, clock=self._steady)
@@ -157,7 +339,7 @@ class RecorderNode(Node):
 
     @quiet_on_shutdown
     def _discover(self) -> None:
-        if self.writer.closed:
+        if self.writer.closed or self._undrained is not None:
             return
         for resolved, requested in list(self._pending.items()):
             infos = self.get_publishers_info_by_topic(resolved)
@@ -191,48 +373,68 @@ class RecorderNode(Node):
             return
         type_hash = str(offers[0].topic_type_hash)
         try:
-            self.writer.add_topic(
-                resolved,
-                type_name,
-                offered_qos_profiles=[info.qos_profile for info in offers],
-                type_hash=None if type_hash == "INVALID" else type_hash,
-            )
+            with self.take_loop.lock:
+                self.writer.add_topic(
+                    resolved,
+                    type_name,
+                    offered_qos_profiles=[info.qos_profile for info in offers],
+                    type_hash=None if type_hash == "INVALID" else type_hash,
+                )
         except BagError as exc:
             self._fail(str(exc))
             return
         qos = subscription_qos([info.qos_profile for info in offers], self.queue_depth)
-        # Subscribe with the requested name: rcl expands and remaps it to `resolved` itself.
-        self._recorded_subs[resolved] = self.create_subscription(
-            msg_class, requested, functools.partial(self._on_message, resolved), qos, raw=True)
+        subscription = self._take_node.create_subscription(
+            msg_class, resolved, lambda _: None, qos, raw=True)
+        self.take_loop.add(resolved, subscription, len(infos))
         del self._pending[resolved]
         self.get_logger().info(
             f"recording {resolved} [{type_name}] ({qos.reliability.name.lower()}, "
-            f"{qos.durability.name.lower()}, {len(offers)} publisher(s))")
+            f"{qos.history.name.lower()}, {qos.durability.name.lower()}, "
+            f"{len(offers)} publisher(s))")
 
     # -- recording ------------------------------------------------------------------------
 
-    @quiet_on_shutdown
-    def _on_message(self, topic: str, data: bytes) -> None:
-        if self.writer.closed:
-            return
-        try:
-            self.writer.write(topic, data, self.get_clock().now().nanoseconds)
-        except BagError as exc:
-            self._fail(str(exc))
+    def _on_gap(self, topic: str, missing: int, tally: TopicTally) -> None:
+        """Warn at once (from the take thread) that a topic skipped sequence numbers."""
+        first = topic not in self._warned_gaps
+        self._warned_gaps.add(topic)
+        self.get_logger().warning(
+            f"{topic}: {missing} sample(s) lost before sequence number {tally.last_seq} "
+            f"({tally.lost} lost on this topic so far)",
+            throttle_duration_sec=0.0 if first else 1.0)
 
-    @quiet_on_shutdown
-    def _flush(self) -> None:
-        if self.writer.closed:
-            return
-        try:
-            self.writer.flush()
-        except BagError as exc:
-            self._fail(str(exc))
+    def _on_take_error(self, message: str) -> None:
+        """End the node with exit code 1: the take thread cannot write the bag."""
+        self.get_logger().error(f"{message}; stopping")
+        self.exit_code = 1
+        if not self.done.done():
+            self.done.set_result(1)
+
+    def complete(self) -> bool:
+        """Whether nothing was lost and (after the stop) every topic drained."""
+        tallies = self.take_loop.tallies.values() if self._take_node is not None else ()
+        return not any(t.lost for t in tallies) and not self._undrained
+
+    def report(self) -> dict:
+        """Per-topic messages, lost samples (with the first gaps) and drain state."""
+        counts = self.writer.counts
+        undrained = set(self.take_loop.undrained() if self._undrained is None
+                        else self._undrained)
+        return {topic: tally.report(counts.get(topic, 0), topic not in undrained)
+                for topic, tally in self.take_loop.tallies.items()}
 
     def summary(self) -> str:
-        """Message counts so far, for logs and the ~/stop response."""
+        """Message counts so far and what was lost or not drained, for logs and ~/stop."""
         counts = ", ".join(f"{name} {count}" for name, count in self.writer.counts.items())
-        return f"{self.writer.message_count} messages ({counts or 'no topics yet'})"
+        text = f"{self.writer.message_count} messages ({counts or 'no topics yet'})"
+        tallies = self.take_loop.tallies.items() if self._take_node is not None else ()
+        lost = ", ".join(f"{name} {t.lost}" for name, t in tallies if t.lost)
+        if lost:
+            text += f"; LOST samples: {lost}"
+        if self._undrained:
+            text += f"; not drained within {self.drain_timeout:g} s: {', '.join(self._undrained)}"
+        return text
 
     @quiet_on_shutdown
     def _log_progress(self) -> None:
@@ -243,22 +445,38 @@ class RecorderNode(Node):
 
     # -- ending ---------------------------------------------------------------------------
 
+    def drain(self) -> None:
+        """Take what is still on its way (see the module docstring), then stop taking."""
+        if self._take_node is not None and self._undrained is None:
+            self._undrained = self.take_loop.drain(self.drain_quiet, self.drain_timeout)
+
     def finalise(self, log: bool = True) -> bool:
-        """Stop recording and write the MCAP summary and ``metadata.yaml``; idempotent.
+        """Drain, stop recording and write the MCAP summary and ``metadata.yaml``; idempotent.
 
         Returns whether the bag was finalised now (False if it was already closed). With
         ``log=False`` it makes no ROS calls, for use after the node is destroyed.
         """
         if self.writer.closed:
             return False
-        if log:
-            for subscription in self._recorded_subs.values():
-                self.destroy_subscription(subscription)
-        self._recorded_subs.clear()
+        self.drain()
+        if self._take_node is not None:
+            self.writer.custom_data.update({
+                "emps_recorder.complete": "true" if self.complete() else "false",
+                "emps_recorder.topics": json.dumps(self.report(), sort_keys=True),
+            })
+        if log and self._take_node is not None:
+            self._take_node.destroy_node()
         self.writer.close()
         if log:
-            self.get_logger().info(f"bag {self.writer.path} finalised: {self.summary()}")
+            log_level = self.get_logger().info if self.complete() else self.get_logger().error
+            log_level(f"bag {self.writer.path} finalised: {self.summary()}")
         return True
+
+    def destroy_node(self) -> None:
+        """Destroy the take node too (its subscriptions leave the graph)."""
+        if self._take_node is not None:
+            self._take_node.destroy_node()
+        super().destroy_node()
 
     def _fail(self, message: str) -> None:
         self.get_logger().error(f"{message}; stopping")
@@ -278,7 +496,7 @@ class RecorderNode(Node):
             response.success = False
             response.message = str(exc)
             return response
-        response.success = finalised
+        response.success = finalised and self.complete()
         state = "finalised" if finalised else "already finalised"
         response.message = f"bag {self.writer.path} {state}: {self.summary()}"
         if self.get_parameter("exit_on_stop").value and not self.done.done():
@@ -301,15 +519,17 @@ def _spin(node: RecorderNode) -> int:
 
 
 def _teardown(node: RecorderNode, code: int) -> int:
-    """Destroy the node, then finalise the bag (also after a signal) and log it."""
-    # Destroy first: after a signal the context is shut down, and the node's logger would try
-    # to publish to /rosout.
+    """Drain (taking still works after a signal), destroy the node, finalise the bag, log it."""
+    # Destroy before logging: after a signal the context is shut down, and the node's logger
+    # would try to publish to /rosout.
     logger_name = node.get_logger().name
+    node.drain()
     node.destroy_node()
     logger = rclpy.logging.get_logger(logger_name)
     try:
         if node.finalise(log=False):
-            logger.info(f"bag {node.writer.path} finalised: {node.summary()}")
+            log_level = logger.info if node.complete() else logger.error
+            log_level(f"bag {node.writer.path} finalised: {node.summary()}")
     except BagError as exc:
         logger.error(str(exc))
         code = 1
