@@ -11,8 +11,9 @@ recorder:
                                 # missing ones (a topic that appears later is still recorded)
     queue_depth: 1000           # keep-last depth of a best-effort subscription (a reliable one
                                 # keeps all: flow control, the writers wait for the recorder)
-    drain_quiet: 0.2            # s: on stop, a topic quiet this long has delivered all it sent
-    drain_timeout: 5.0          # s: on stop, give up waiting for the topics after this long and
+    drain_quiet: 3.5            # s: on stop, a topic whose publisher is idle has delivered all it
+                                # sent once quiet this long (> Fast DDS' 3 s heartbeat: repairs)
+    drain_timeout: 8.0          # s: on stop, give up waiting for the topics after this long and
                                 # report the ones not drained
     chunk_size: 262144          # bytes per MCAP chunk; a crash loses at most the chunk in progress
     flush_period: 1.0           # s (steady time): also close the chunk in progress this often,

@@ -558,3 +558,20 @@ def read_bag(
             message = reader.deserialize(raw, connection.msgtype)
             result[connection.topic].append((timestamp, message))
     return result
+
+
+def recorded_samples(path: str | os.PathLike, period_ns: int,
+                     topics: Iterable[str] | None = None) -> dict[str, set[int]]:
+    """Per topic, the sample indices its messages in the bag carry (stamp over ``period_ns``).
+
+    The stamp is the header stamp, or ``clock`` of a ``rosgraph_msgs/Clock``; topics without
+    one give an empty set. Read with rosbags (:func:`read_bag`), independent of the writer.
+    """
+    samples = {}
+    for topic, messages in read_bag(path, topics).items():
+        found = samples[topic] = set()
+        for _, msg in messages:
+            stamp = msg.header.stamp if hasattr(msg, "header") else getattr(msg, "clock", None)
+            if stamp is not None:
+                found.add((stamp.sec * 1_000_000_000 + stamp.nanosec) // period_ns)
+    return samples

@@ -25,10 +25,13 @@ Nothing is lost silently (issue #12):
   ``~/stop`` response and ``metadata.yaml`` (``custom_data``). With several publishers on one
   topic the numbers interleave, so the count is only made for topics with one publisher.
 * Drained. ``~/stop`` and a signal first take what the subscriptions still hold and wait (up
-  to ``drain_timeout``) until each topic either delivered a sample its publisher sent after the
-  stop (so, reliable and in order, every earlier one has arrived) or has been quiet for
-  ``drain_quiet`` (its publisher stopped or is gone); samples sent after the stop are not
-  written. ``~/stop`` answers ``success: false`` if a sample was lost or a topic did not drain.
+  to ``drain_timeout``) until each topic delivered a sample its publisher sent after the stop
+  (so, reliable and in order, every earlier one has arrived), or has no publisher left, or has
+  been quiet for ``drain_quiet`` (an idle publisher). Samples sent after the stop are not
+  written. ``drain_quiet`` must exceed the middleware's repair time: a sample the transport
+  dropped (a starved reader's shared-memory queue) is re-sent only after the writer's next
+  heartbeat (Fast DDS: every 3 s); a topic was seen silent for > 0.2 s while the loop ran.
+  ``~/stop`` answers ``success: false`` if a sample was lost or a topic did not drain.
 """
 
 from __future__ import annotations
@@ -214,8 +217,15 @@ class TakeLoop:
             return list(self.tallies)
         now = time.monotonic()
         return [topic for topic, tally in self.tallies.items()
-                if not (tally.past_cut or now - max(tally.last_arrival, self._cut_mono)
-                        >= self._quiet)]
+                if not (tally.past_cut or self._publishers_gone(topic)
+                        or now - max(tally.last_arrival, self._cut_mono) >= self._quiet)]
+
+    def _publishers_gone(self, topic: str) -> bool:
+        """Whether no publisher is matched any more: nothing else can arrive on ``topic``."""
+        try:
+            return self._subscriptions[topic].get_publisher_count() == 0
+        except Exception:   # the context was shut down (a signal): not known
+            return False
 
     def _run(self) -> None:
         next_flush = time.monotonic() + self._flush_period
