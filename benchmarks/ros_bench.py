@@ -19,6 +19,7 @@ from pathlib import Path
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 from common import ROOT, VENV_BIN, Proc, cpu_seconds, log, processes, ros_bench_env  # noqa: E402,I001
+import recorder_bench  # noqa: E402
 
 PROBE = Path(__file__).resolve().parent / "ros_probe.py"
 PYTHON = sys.executable
@@ -62,6 +63,29 @@ def _cpu_in_window(series, window):
         return None
     return {name: (end[1][name] - start[1][name]) / (end[0] - start[0])
             for name in start[1] if start[1][name] is not None and end[1].get(name) is not None}
+
+
+def _wait_for_log(proc: Proc, text: str, timeout: float) -> bool:
+    deadline = time.monotonic() + timeout
+    while text not in proc.log_text():
+        if time.monotonic() > deadline or not proc.alive():
+            return False
+        time.sleep(0.1)
+    return True
+
+
+def _recording(bag: Path) -> dict:
+    """Messages and lost samples per topic of a recorder's finalised bag (its own report)."""
+    from emps_control.bag import read_metadata
+
+    try:
+        custom = read_metadata(bag).get("custom_data") or {}
+    except OSError as exc:
+        return {"error": f"no finalised bag: {exc}"}
+    topics = json.loads(custom.get("emps_recorder.topics", "{}"))
+    return {"complete": custom.get("emps_recorder.complete") == "true",
+            "messages": sum(t["messages"] for t in topics.values()),
+            "lost": sum(t["lost"] for t in topics.values()), "topics": topics}
 
 
 # What a user of a real-time drive does: ``ros2 run --prefix 'chrt -f 20' ...`` (SCHED_FIFO,
@@ -113,11 +137,13 @@ def pingpong(env: dict, logs: Path, warmup: float = 2.0, duration: float = 10.0,
 
 def node_loop(env: dict, logs: Path, mode: str, warmup: float, duration: float,
               plant_params=(), tag: str | None = None, executor: str = "events",
-              prefix=()) -> dict:
+              prefix=(), record: bool = False) -> dict:
     """Measure (b)/(c): the three nodes closed in ``mode``, via the monitor and plant_state.
 
     Every node and the monitor spin on ``executor`` (the nodes' ``executor`` parameter); each
     node's command line starts with ``prefix`` (as ``ros2 run --prefix``, e.g. ``chrt -f 20``).
+    With ``record`` a ``recorder`` (config/recorder.yaml's topics) records the run; the loop
+    starts once it records every topic, and its bag's counts and losses are in ``recording``.
     """
     tag = f"{tag or mode}_"
     with processes() as procs:
@@ -126,11 +152,19 @@ def node_loop(env: dict, logs: Path, mode: str, warmup: float, duration: float,
         plant_args = [*common, "-p", f"timing_mode:={mode}", "-p", "autostart:=false"]
         for param in plant_params:
             plant_args += ["-p", param]
-        for name, args in (("plant_sim", plant_args), ("reference_generator", common),
-                           ("controller", common)):
-            started[name] = Proc([*prefix, str(VENV_BIN / name), *args], env,
+        nodes = [("plant_sim", plant_args), ("reference_generator", common),
+                 ("controller", common)]
+        bag = logs / f"{tag}bag"
+        if record:
+            nodes.append(("recorder", [*common, "-p", f"output_dir:={bag}"]))
+        for name, args in nodes:    # the recorder is no real-time process: never prefixed
+            started[name] = Proc([*(prefix if name != "recorder" else ()),
+                                  str(VENV_BIN / name), *args], env,
                                  logs / f"{tag}{name}.log", name)
             procs.append(started[name])
+        if record and not _wait_for_log(started["recorder"], "all topics found", 60.0):
+            return {"error": "the recorder did not find its topics",
+                    "log": started["recorder"].log_text()[-1500:]}
         monitor_args = ["monitor", str(warmup), str(duration), "start", executor]
         monitor = Proc([PYTHON, str(PROBE), *monitor_args], env, logs / f"{tag}monitor.log",
                        "monitor")
@@ -142,9 +176,11 @@ def node_loop(env: dict, logs: Path, mode: str, warmup: float, duration: float,
         result = _json_line(monitor.log_text()) if finished else None
         codes = {}
         for name, proc in started.items():
-            codes[name] = proc.stop()
+            codes[name] = proc.stop(timeout=15.0)   # the recorder drains first
         out = {"peak_rss_mb": rss, "alive_at_end": alive, "exit_codes": codes,
                "logs": str(logs)}
+        if record:
+            out["recording"] = _recording(bag)
         if result is None or "error" in result:
             out["error"] = (result or {}).get("error", "monitor did not finish")
             out["node_log_tails"] = {n: p.log_text()[-1500:] for n, p in started.items()}
@@ -195,6 +231,16 @@ def run_ros(pingpong_s: float = 10.0, lockstep_s: float = 10.0, realtime_s: floa
                                              prefix=prefix)
         log(f"  {out[f'lockstep{suffix}'].get('samples_per_s')} samples/s "
             f"{out[f'lockstep{suffix}'].get('error', '')}")
+        if not suffix:
+            # With a recorder: what the flow control (a recorder holds the writers) costs.
+            log(f"ros: (b_recorded) the same with the recorder, {lockstep_s:g} s")
+            out["lockstep_recorded"] = node_loop(env, logs, "lockstep", 2.0, lockstep_s,
+                                                 tag="lockstep_recorded", executor=executor,
+                                                 record=True)
+            rec = out["lockstep_recorded"]
+            log(f"  {rec.get('samples_per_s')} samples/s, recording "
+                f"{rec.get('recording', {}).get('messages')} messages, "
+                f"{rec.get('recording', {}).get('lost')} lost {rec.get('error', '')}")
     short = min(realtime_s, 10.0)
     phases = [("events", "", realtime_s, ()),
               ("single_threaded", "_single_threaded", short, ())]
@@ -209,6 +255,20 @@ def run_ros(pingpong_s: float = 10.0, lockstep_s: float = 10.0, realtime_s: floa
         rt = out[f"realtime{suffix}"]
         log(f"  latency p50 {rt.get('latency_ms_p50')} ms, p99 {rt.get('latency_ms_p99')} ms "
             f"{rt.get('error', '')}")
+        if executor == "events":
+            # The same again with a recorder (normal priority), right after: what recording
+            # costs the loop (issue #12).
+            name = f"realtime{suffix}_recorded"
+            log(f"ros: (c{suffix}_recorded) the same with the recorder, {seconds:g} s")
+            out[name] = node_loop(env, logs, "realtime", 2.0, seconds, tag=name,
+                                  executor=executor, prefix=prefix, record=True)
+            rec = out[name]
+            log(f"  latency p99 {rec.get('latency_ms_p99')} ms, recording "
+                f"{rec.get('recording', {}).get('messages')} messages, "
+                f"{rec.get('recording', {}).get('lost')} lost {rec.get('error', '')}")
+    log("ros: (d) recorder throughput: a flood of 60000 messages on six topics")
+    out["recorder_throughput"] = recorder_bench.recorder_throughput(env, logs)
+    log(f"  {out['recorder_throughput'].get('messages_per_s')} messages/s")
     return out
 
 

@@ -18,7 +18,10 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 from common import ROOT, log  # noqa: E402
 
-# name: (goal text, check(value) -> bool | None, format); the goals are issue #6's.
+REALTIME_MESSAGES_PER_S = 6 * 1000   # measurement, ground_truth, /clock, reference, command,
+                                     # controller_state at 1 kHz
+# name: (goal text, check(value) -> bool | None, format); the goals are issue #6's (the
+# recording ones issue #12's).
 GOALS = {
     "offline_steps_per_s": (">= 50000", lambda v: v >= 50_000, "{:,.0f}"),
     "speedup_vs_python_control": (">= 100x", lambda v: v >= 100, "{:.1f}x"),
@@ -46,6 +49,21 @@ GOALS = {
     "realtime_fifo_latency_max_ms": ("-", None, "{:.3f} ms"),
     "realtime_fifo_late_fraction": ("< 0.001", lambda v: v < 0.001, "{:.4f}"),
     "realtime_fifo_samples_per_s": ("-", None, "{:,.0f}"),
+    "lockstep_recorded_samples_per_s": ("-", None, "{:,.0f}"),
+    "lockstep_recorded_to_lockstep_ratio": ("-", None, "{:.2f}"),
+    "lockstep_recorded_lost_samples": ("0", lambda v: v == 0, "{:.0f}"),
+    "realtime_recorded_deadline_miss_fraction": ("-", None, "{:.4f}"),
+    "recording_deadline_miss_cost_pp": ("<= 1 pp", lambda v: v <= 1.0, "{:+.2f} pp"),
+    "realtime_recorded_latency_p99_ms": ("-", None, "{:.3f} ms"),
+    "realtime_recorded_lost_samples": ("- (counted)", None, "{:.0f}"),
+    "realtime_fifo_recorded_deadline_miss_fraction": ("-", None, "{:.4f}"),
+    "recording_fifo_deadline_miss_cost_pp": ("<= 1 pp", lambda v: v <= 1.0, "{:+.2f} pp"),
+    "realtime_fifo_recorded_latency_p99_ms": ("-", None, "{:.3f} ms"),
+    "realtime_fifo_recorded_lost_samples": ("- (counted)", None, "{:.0f}"),
+    "recorder_messages_per_s": ("-", None, "{:,.0f}"),
+    "recorder_capacity_per_cpu_s": ("-", None, "{:,.0f}"),
+    "recorder_to_realtime_message_rate": (">= 5x", lambda v: v >= 5, "{:.1f}x"),
+    "recorder_capacity_to_realtime_message_rate": (">= 5x", lambda v: v >= 5, "{:.1f}x"),
     "realtime_single_threaded_latency_p50_ms": ("-", None, "{:.3f} ms"),
     "realtime_single_threaded_latency_p99_ms": ("-", None, "{:.3f} ms"),
     "realtime_single_threaded_late_fraction": ("-", None, "{:.4f}"),
@@ -74,13 +92,14 @@ def summarise(offline: dict | None, ros: dict | None, notes: dict) -> dict:
         out["evaluation_wall_s_single_thread_blas"] = _get(offline, "blas_threads", "1",
                                                            "evaluation_wall_s")
     if ros:
-        for suffix in ("", "_single_threaded", "_fifo"):
+        for suffix in ("", "_single_threaded", "_fifo", "_recorded", "_fifo_recorded"):
             ping = _get(ros, f"pingpong{suffix}", "roundtrips_per_s")
             lock = _get(ros, f"lockstep{suffix}", "samples_per_s")
-            out[f"pingpong{suffix}_roundtrips_per_s"] = ping
-            out[f"lockstep{suffix}_samples_per_s"] = lock
-            out[f"lockstep{suffix}_cpu_us_per_sample"] = _get(ros, f"lockstep{suffix}",
-                                                              "cpu_us_per_sample")
+            if not suffix.endswith("_recorded"):   # recorded: realtime phases only
+                out[f"pingpong{suffix}_roundtrips_per_s"] = ping
+                out[f"lockstep{suffix}_samples_per_s"] = lock
+                out[f"lockstep{suffix}_cpu_us_per_sample"] = _get(ros, f"lockstep{suffix}",
+                                                                  "cpu_us_per_sample")
             if ping and lock and suffix != "_fifo":
                 ratio = "lockstep_to_pingpong_ratio" if not suffix else \
                     "lockstep_single_threaded_to_pingpong_single_threaded_ratio"
@@ -98,6 +117,29 @@ def summarise(offline: dict | None, ros: dict | None, notes: dict) -> dict:
                 out[f"{prefix}_late_fraction"] = late / received if received else 1.0
                 out[f"{prefix}_deadline_miss_fraction"] = misses / samples
                 out[f"{prefix}_samples_per_s"] = rt.get("samples_per_s")
+        lock_rec = _get(ros, "lockstep_recorded", "samples_per_s")
+        out["lockstep_recorded_samples_per_s"] = lock_rec
+        if lock_rec and out.get("lockstep_samples_per_s"):
+            out["lockstep_recorded_to_lockstep_ratio"] = lock_rec / out["lockstep_samples_per_s"]
+        out["lockstep_recorded_lost_samples"] = _get(ros, "lockstep_recorded", "recording",
+                                                     "lost")
+        for suffix in ("", "_fifo"):
+            plain, recorded = (out.get(f"realtime{suffix}{s}_deadline_miss_fraction")
+                               for s in ("", "_recorded"))
+            if plain is not None and recorded is not None:
+                out[f"recording{suffix}_deadline_miss_cost_pp"] = (recorded - plain) * 100.0
+            out[f"realtime{suffix}_recorded_lost_samples"] = _get(
+                ros, f"realtime{suffix}_recorded", "recording", "lost")
+        throughput = ros.get("recorder_throughput") or {}
+        out["recorder_messages_per_s"] = throughput.get("messages_per_s")
+        out["recorder_capacity_per_cpu_s"] = throughput.get("capacity_per_cpu_s")
+        # The realtime loop's message rate: six per-sample topics at 1 kHz (plant_state's 2/s
+        # aside), the nominal rate rather than a measured one a loaded run falls short of.
+        for key, figure in (("recorder_to_realtime_message_rate", "recorder_messages_per_s"),
+                            ("recorder_capacity_to_realtime_message_rate",
+                             "recorder_capacity_per_cpu_s")):
+            if out.get(figure):
+                out[key] = out[figure] / REALTIME_MESSAGES_PER_S
         # Against the best ping-pong of the run, whichever scheduling gave it: the ceiling.
         pings = [v for v in (out.get("pingpong_roundtrips_per_s"),
                              out.get("pingpong_fifo_roundtrips_per_s")) if v]
@@ -111,7 +153,8 @@ def summarise(offline: dict | None, ros: dict | None, notes: dict) -> dict:
                     rss[name] = max(rss.get(name, 0.0), value)
         out["peak_rss_mb"] = rss or None
         for phase in ("lockstep", "lockstep_single_threaded", "lockstep_fifo", "realtime",
-                      "realtime_single_threaded", "realtime_fifo"):
+                      "realtime_single_threaded", "realtime_fifo", "realtime_recorded",
+                      "realtime_fifo_recorded", "lockstep_recorded", "recorder_throughput"):
             if _get(ros, phase, "error"):
                 notes[phase] = ros[phase]["error"]
     out["notes"] = notes
