@@ -5,7 +5,7 @@ in an isolated ROS graph, lets the loop run for a random 0.2-1.5 s, and ends it 
 orders: ``demo`` as ``emps_demo`` does (SIGINT the plant and wait for it, then the recorder's
 ``~/stop``, then SIGINT the other two) or ``running`` (``~/stop`` while the loop still runs, then
 SIGINT all). The bag is then read back with rosbags: every per-sample topic must hold every
-sample from 0 to its last (``bag.recorded_samples``), all topics must end within two samples,
+sample from 0 to its last (``bag.recorded_samples``), all topics must end within three samples,
 the ``~/stop`` response must report success and ``metadata.yaml``
 ``emps_recorder.complete: true``. Run two at once for load.
 """
@@ -73,10 +73,17 @@ class Caller:
         self._rclpy.try_shutdown(context=self.context)
 
 
-def cycle(env: dict, client: Caller, out: pathlib.Path, order: str) -> list[str]:
-    """One start, run, stop and read-back; return the problems found (empty: complete)."""
+def cycle(env: dict, client: Caller, out: pathlib.Path, order: str,
+          pause: float = 0.0) -> list[str]:
+    """One start, run, stop and read-back; return the problems found (empty: complete).
+
+    With ``pause`` the recorder is SIGSTOPped for that long mid-run (the plant's
+    ``lockstep_timeout``, how long it waits for acknowledgements, is raised to cover it).
+    """
     bag_dir = out / "bag"
     overrides = demo.node_overrides("reversal", "injected", str(bag_dir))
+    if pause:
+        overrides["plant_sim"]["lockstep_timeout"] = 2.0 * pause
     with launching.node_group(env=env, log_dir=out / "logs") as group:
         processes = {name: group.start(name, demo.node_arguments(name, overrides[name]),
                                        name=name) for name in demo.NODE_NAMES}
@@ -89,6 +96,12 @@ def cycle(env: dict, client: Caller, out: pathlib.Path, order: str) -> list[str]
                 or not processes["plant_sim"].wait_for_log("started at", 60.0):
             return [f"the loop did not start:\n{group.logs()[-3000:]}"]
         time.sleep(random.uniform(*RUN_TIME))
+        if pause:
+            # A recorder that stops taking (here: stopped) must slow the loop, not lose samples.
+            processes["recorder"].send_signal(signal.SIGSTOP)
+            time.sleep(pause)
+            processes["recorder"].send_signal(signal.SIGCONT)
+            time.sleep(random.uniform(*RUN_TIME))
         if order == "demo":
             processes["plant_sim"].stop()
         success, message = client.call("/recorder/stop")
@@ -105,11 +118,12 @@ def cycle(env: dict, client: Caller, out: pathlib.Path, order: str) -> list[str]
         missing = sorted(set(range(max(found, default=-1) + 1)) - found)
         if missing:
             problems.append(f"{topic}: {len(missing)} sample(s) missing, first {missing[:5]}")
-    # The stop cuts all topics at one time, so none lost its tail: the last measurement K is
-    # followed by /clock and ground_truth K, the reference stamped K + 1, then command and
-    # controller_state K; a cut in between leaves the topics' ends at most 2 samples apart.
+    # The stop cuts all topics at one time, so none lost its tail. Per sample k the plant sends
+    # measurement, /clock, ground_truth k; the reference generator the reference stamped k + 1;
+    # the controller command, controller_state k, and the plant's measurement k + 1 may go out
+    # before controller_state k: a cut leaves the ends at most 3 samples apart (K + 1 .. K - 2).
     ends = {topic: max(found, default=-1) for topic, found in samples.items()}
-    if max(ends.values(), default=0) - min(ends.values(), default=0) > 2:
+    if max(ends.values(), default=0) - min(ends.values(), default=0) > 3:
         problems.append(f"the topics end at different samples: {ends}")
     counts = json.loads(custom.get("emps_recorder.topics", "{}"))
     if set(counts) < set(PER_SAMPLE):
@@ -122,6 +136,8 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--cycles", type=int, default=50)
     parser.add_argument("--order", choices=("demo", "running"), default="demo")
+    parser.add_argument("--pause-recorder", type=float, default=0.0, metavar="S",
+                        help="SIGSTOP the recorder for S s mid-run in every cycle")
     parser.add_argument("--domain-id", type=int, default=None,
                         help="ROS_DOMAIN_ID (default: one derived from the pid)")
     parser.add_argument("--out", type=pathlib.Path, default=None,
@@ -135,7 +151,7 @@ def main(argv=None) -> int:
     try:
         for index in range(args.cycles):
             folder = out / f"cycle_{index:04d}"
-            problems = cycle(env, client, folder, args.order)
+            problems = cycle(env, client, folder, args.order, args.pause_recorder)
             if problems:
                 failures += 1
                 print(f"[record_stress] cycle {index}: {'; '.join(problems)[:2000]} "

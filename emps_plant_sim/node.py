@@ -54,22 +54,24 @@ is remapped per drive with ``-r /clock:=clock``) and QoS:
 ================  ===================================  ====================================
 topic             type                                 QoS
 ================  ===================================  ====================================
-``measurement``   sensor_msgs/JointState (out)         reliable, keep all, volatile
+``measurement``   sensor_msgs/JointState (out)         reliable, keep last 1000, volatile
 ``command``       sensor_msgs/JointState (in)          reliable, keep last 10, volatile
-``ground_truth``  sensor_msgs/JointState (out)         reliable, keep all, volatile
+``ground_truth``  sensor_msgs/JointState (out)         reliable, keep last 1000, volatile
 ``plant_state``   diagnostic_msgs/DiagnosticArray      reliable, keep last 1, transient local
-``/clock``        rosgraph_msgs/Clock (out)            reliable, keep all, volatile
+``/clock``        rosgraph_msgs/Clock (out)            reliable, keep last 1000, volatile
 ================  ===================================  ====================================
 
-Lockstep must lose nothing, hence reliable loop topics; their writers keep all samples until
-every reliable reader has them (a recorder that lags holds the loop back instead of losing
-samples), the loop's readers 10 (a lagging node drops stale samples; see ``LOOP_QOS`` in
-``nodes/common.py``). ``/clock`` is reliable keep-all too, so that a recorder gets every tick;
-rclpy's ``TimeSource`` subscribes best effort with depth 1, which matches it and costs the
-loop nothing (a best-effort reader never holds a writer back). ``ground_truth`` and
-``/clock`` are volatile, so a sample nobody subscribes to
-could never be received: it is not built or sent (:func:`~emps_control.nodes.common.listened`),
-and an unobserved plant costs the loop nothing for them. ``plant_state`` is latched so a late
+Lockstep must lose nothing, hence reliable loop topics; their writers keep 1000 samples (an
+observer that lags loses nothing), the loop's readers 10 (a lagging node drops stale samples;
+see ``LOOP_QOS`` in ``nodes/common.py``). In lockstep the plant waits every ``ACK_PACE`` (500)
+samples until every reliable reader of its writers has acknowledged all it sent (for at most
+``lockstep_timeout``; a reader that does not is warned about): no sample is overwritten before a
+slow recorder has it, the loop slows down instead. ``/clock`` is reliable too, so that a
+recorder gets every tick; rclpy's ``TimeSource`` subscribes best effort with depth 1, which
+matches it and costs the loop nothing. ``ground_truth`` and ``/clock`` are volatile, so a
+sample nobody subscribes to could never be received: it is not built or sent
+(:func:`~emps_control.nodes.common.listened`), and an unobserved plant costs the loop nothing
+for them. ``plant_state`` is latched so a late
 subscriber gets the current state; it is published every 0.5 s of wall time and at start,
 reset and the first miss.
 
@@ -90,12 +92,14 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
 from emps_control.nodes.common import (
+    ACK_PACE,
     LOOP_QOS,
     LOOP_READ_QOS,
     PARAMETER_ERRORS,
@@ -106,6 +110,7 @@ from emps_control.nodes.common import (
     node_defaults,
     ns_of,
     quiet_on_shutdown,
+    reliable_qos,
     run_node,
     stamp_of,
 )
@@ -117,8 +122,8 @@ from .simulator import PlantSimulator
 NODE_NAME = "plant_sim"
 CONFIG = "plant"
 TIMING_MODES = ("lockstep", "realtime")
-TRACE_QOS = LOOP_QOS   # ground_truth: flow-controlled as the loop topics
-CLOCK_QOS = LOOP_QOS    # /clock: reliable keep-all, so a recorder gets every tick
+TRACE_QOS = reliable_qos(1000)   # ground_truth
+CLOCK_QOS = reliable_qos(1000)   # /clock: reliable, so a recorder can get every tick
 STATE_PERIOD = 0.5      # s wall time between plant_state messages
 AUTOSTART_POLL = 0.05   # s wall time between checks whether the loop is closed
 REOFFER_PERIOD = 0.1    # s wall time between offers of the first sample until it is answered
@@ -579,6 +584,7 @@ class PlantSimNode(Node):
         self._accepted(u, ns)
         self._answered = True
         if self.timing_mode == "lockstep":
+            self._pace_on_readers()
             self.watchdog = "ok"
             if self._closed:
                 self._watchdog.reset()
@@ -586,6 +592,24 @@ class PlantSimNode(Node):
                 self._closed = True
                 self._arm_watchdog(self._watchdog_period())
             self._advance()
+
+    def _pace_on_readers(self) -> None:
+        """Lockstep, every ACK_PACE samples: wait until every reliable reader has all we sent.
+
+        The writers keep the last 1000 samples, so waiting every 500 means none is overwritten
+        before a slow reader (the recorder) has it. A reader that does not acknowledge within
+        ``lockstep_timeout`` (e.g. killed: it stays matched until its lease ends) is warned
+        about and not waited for any longer this time.
+        """
+        if self.sim.samples % ACK_PACE:
+            return
+        timeout = Duration(seconds=float(self.get_parameter("lockstep_timeout").value))
+        for publisher in (self._pub_measurement, self._pub_truth, self._pub_clock):
+            if publisher is not None and not publisher.wait_for_all_acked(timeout):
+                self.get_logger().warning(
+                    f"a reader of {publisher.topic_name} has not acknowledged sample "
+                    f"{self.sim.samples} within {timeout.nanoseconds * 1e-9:g} s: it may "
+                    "lose samples", throttle_duration_sec=5.0)
 
     @quiet_on_shutdown
     def _on_timeout(self) -> None:

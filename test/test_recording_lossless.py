@@ -23,12 +23,17 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 @pytest.mark.ros
 @pytest.mark.slow
-@pytest.mark.parametrize("order", ["demo", "running"])
-def test_lockstep_runs_are_recorded_without_a_gap(ros_domain_id, order):
-    """Stopped as emps_demo does, or with ~/stop mid-run: every sample on every topic."""
+@pytest.mark.parametrize("order,pause", [("demo", 0.0), ("running", 0.0), ("running", 3.0)])
+def test_lockstep_runs_are_recorded_without_a_gap(ros_domain_id, order, pause):
+    """Stopped as emps_demo does, or with ~/stop mid-run: every sample on every topic.
+
+    With ``pause`` the recorder is SIGSTOPped for 3 s mid-run, > 1000 samples of the loop:
+    without the plant's wait for acknowledgements every 500 samples its writers overwrite
+    ~750-1500 samples the recorder never got (seen with the wait disabled).
+    """
     result = subprocess.run(
         [sys.executable, str(ROOT / "benchmarks" / "record_stress.py"), "--cycles", "2",
-         "--order", order, "--domain-id", str(ros_domain_id)],
+         "--order", order, "--pause-recorder", str(pause), "--domain-id", str(ros_domain_id)],
         capture_output=True, text=True, timeout=300, env=dict(os.environ))
     assert result.returncode == 0, result.stdout + result.stderr[-3000:]
     assert "2 cycles" in result.stdout and "0 incomplete" in result.stdout

@@ -49,19 +49,18 @@ def reliable_qos(depth: int, transient_local: bool = False) -> QoSProfile:
 
 
 # The QoS both ends of a topic must agree on, so it is defined once.
-# measurement, reference, command (and the per-sample traces ground_truth, controller_state):
-# reliable keep-all. A sample stays in the writer until every reliable reader has it, so an
-# observer that falls behind (the recorder) holds the writer back instead of losing samples:
-# flow control, issue #12. A keep-last 1000 writer drops its oldest sample, acknowledged or not,
-# when its history is full, which is how a lagging recorder lost samples. When the reader's and
-# the writer's buffers (Fast DDS: 5000 samples each, measured ~10000 in all) are full, publish
-# blocks for up to 100 ms (Fast DDS max_blocking_time) and then fails loudly. The loop's own
-# readers keep the last 10: a controller that fell behind drops stale samples instead of working
-# through a second of queued ones (history is no part of QoS matching).
-LOOP_QOS = QoSProfile(history=HistoryPolicy.KEEP_ALL, depth=1000,
-                      reliability=ReliabilityPolicy.RELIABLE,
-                      durability=DurabilityPolicy.VOLATILE)
+# measurement, reference, command: reliable. The writers keep 1000 samples so that an observer
+# of the loop (the recorder, a test, rqt) lagging by up to 1 s of a 1 kHz run loses nothing (a
+# reliable keep-last writer drops its oldest sample, acknowledged or not, when its history is
+# full); in lockstep the plant also waits for its readers every ACK_PACE samples, so a slower
+# observer slows the loop instead (issue #12). Not keep-all: a keep-all writer with a reader
+# that was SIGKILLed (matched until its lease ends, ~20 s) blocks in publish for 100 ms and then
+# fails, once its ~5000 samples are full (measured: after 6 s at 1 kHz). The loop's own readers
+# keep 10: a controller that fell behind drops stale samples instead of working through a
+# second of queued ones (depth is no part of QoS matching).
+LOOP_QOS = reliable_qos(1000)
 LOOP_READ_QOS = reliable_qos(10)
+ACK_PACE = 500   # lockstep: samples between waits for the readers' acknowledgements (< 1000)
 STATE_QOS = reliable_qos(1, transient_local=True)    # latched state (plant_state, profile_state)
 
 

@@ -75,6 +75,7 @@ from emps_control.nodes.common import (
     node_defaults,
     ns_of,
     quiet_on_shutdown,
+    reliable_qos,
     run_node,
 )
 from emps_control.nodes.common import kv as _kv
@@ -84,7 +85,7 @@ from emps_plant_sim.params import PlantParamError, load_plant_params
 
 NODE_NAME = "controller"
 CONFIG = "controller"
-TRACE_QOS = LOOP_QOS   # controller_state: one status per sample, flow-controlled
+TRACE_QOS = reliable_qos(1000)   # controller_state: one status per sample, as LOOP_QOS
 SAFE_OUTPUT = ControllerOutput(0.0, 0.0, 0.0, 0.0, 0.0, "safe_stop")
 MAX_PENDING = 100   # unpaired measurements / references kept (older ones are dropped)
 

@@ -10,12 +10,13 @@ error at start (exit code 1), not mid-run.
 
 Nothing is lost silently (issue #12):
 
-* Flow control. A topic whose publishers all offer reliable is subscribed reliable keep-all, and
-  the loop's writers are reliable keep-all (``LOOP_QOS``): a sample stays in the writer until
-  the recorder's reader has it, so a recorder that falls behind makes ``publish`` wait (the
-  lockstep loop slows down) instead of a keep-last history overwriting it. Keep-last queues of
-  1000 on both ends were what lost samples before: a recorder 1000 samples behind (about 1 s of
-  a loaded lockstep loop) lost the oldest on every topic at once.
+* Flow control. A topic whose publishers all offer reliable is subscribed reliable keep-all:
+  the reader drops nothing it has not handed over. The loop's writers keep the last 1000
+  samples, and in lockstep the plant waits every 500 samples until its readers have
+  acknowledged all it sent (``ACK_PACE``), so a recorder that falls behind slows the loop down
+  instead of a writer overwriting a sample it does not have yet. That is what lost samples
+  before: a recorder 1000 samples behind (about 1 s of a loaded lockstep loop) lost the oldest
+  on every topic at once.
 * Off the executor. A thread of its own takes every queued message of all subscriptions in
   each pass (polled, see ``TAKE_POLL``) and writes them; the executor only serves ``~/stop``,
   discovery and the logs. The subscriptions belong to a hidden node (``_<name>_take``) that no
