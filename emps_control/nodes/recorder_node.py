@@ -32,7 +32,9 @@ Nothing is lost silently (issue #12):
   written. ``drain_quiet`` must exceed the middleware's repair time: a sample the transport
   dropped (a starved reader's shared-memory queue) is re-sent only after the writer's next
   heartbeat (Fast DDS: every 3 s); a topic was seen silent for > 0.2 s while the loop ran.
-  ``~/stop`` answers ``success: false`` if a sample was lost or a topic did not drain.
+  After SIGINT or SIGTERM the drain is bounded by ``SIGNAL_DRAIN`` (a node exits within a
+  second of a signal), so only ``~/stop`` waits out the repair time. ``~/stop`` answers
+  ``success: false`` if a sample was lost or a topic did not drain.
 """
 
 from __future__ import annotations
@@ -104,6 +106,7 @@ STOP_EXIT_DELAY = 0.5
 # rcl wait set over these subscriptions, waited on in this thread, crashed in rmw_fastrtps'
 # __rmw_wait (SIGSEGV, gdb) once a remote publisher matched. 1 kHz of empty takes is ~1 % CPU.
 TAKE_POLL = 0.001
+SIGNAL_DRAIN = (0.2, 0.5)   # s: quiet and timeout of the drain after a signal (exit within 1 s)
 GAPS_KEPT = 20      # per topic: the first gaps are listed in the report, all are counted
 
 
@@ -456,10 +459,17 @@ class RecorderNode(Node):
 
     # -- ending ---------------------------------------------------------------------------
 
-    def drain(self) -> None:
-        """Take what is still on its way (see the module docstring), then stop taking."""
+    def drain(self, quick: bool = False) -> None:
+        """Take what is still on its way (see the module docstring), then stop taking.
+
+        ``quick`` (after a signal) bounds quiet and timeout by ``SIGNAL_DRAIN``: a node exits
+        within a second of SIGINT or SIGTERM; ``~/stop`` is the way to drain fully.
+        """
         if self._take_node is not None and self._undrained is None:
-            self._undrained = self.take_loop.drain(self.drain_quiet, self.drain_timeout)
+            quiet, timeout = self.drain_quiet, self.drain_timeout
+            if quick:
+                quiet, timeout = min(quiet, SIGNAL_DRAIN[0]), min(timeout, SIGNAL_DRAIN[1])
+            self._undrained = self.take_loop.drain(quiet, timeout)
 
     def finalise(self, log: bool = True) -> bool:
         """Drain, stop recording and write the MCAP summary and ``metadata.yaml``; idempotent.
@@ -534,7 +544,7 @@ def _teardown(node: RecorderNode, code: int) -> int:
     # Destroy before logging: after a signal the context is shut down, and the node's logger
     # would try to publish to /rosout.
     logger_name = node.get_logger().name
-    node.drain()
+    node.drain(quick=True)
     node.destroy_node()
     logger = rclpy.logging.get_logger(logger_name)
     try:
