@@ -19,8 +19,8 @@ Nothing is lost silently (issue #12):
   on every topic at once.
 * Off the executor. A thread of its own takes every queued message of all subscriptions in
   each pass (polled, see ``TAKE_POLL``) and writes them; the executor only serves ``~/stop``,
-  discovery and the logs. The subscriptions belong to a hidden node (``_<name>_take``) that no
-  executor spins, so nothing else takes their messages.
+  discovery and the logs. The subscriptions are the node's but not registered with it
+  (:class:`RawSubscription`), so the executor does not take their messages.
 * Counted. Each message carries its writer's publication sequence number; a jump is a lost
   sample, counted per topic, warned about at once and reported in the progress log, the
   ``~/stop`` response and ``metadata.yaml`` (``custom_data``). With several publishers on one
@@ -47,8 +47,8 @@ import time
 
 import rclpy
 from rclpy.clock import Clock, ClockType
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
-from rclpy.parameter import Parameter
 from rclpy.qos import (
     DurabilityPolicy,
     HistoryPolicy,
@@ -56,6 +56,7 @@ from rclpy.qos import (
     ReliabilityPolicy,
 )
 from rclpy.task import Future
+from rclpy.type_support import check_is_valid_msg_type
 from std_srvs.srv import Trigger
 
 from emps_control.bag import (
@@ -173,6 +174,31 @@ class TopicTally:
         return entry
 
 
+class RawSubscription:
+    """A raw subscription of the recorder node that no executor sees: the take thread takes it.
+
+    Made with rclpy's ``_rclpy.Subscription`` (what ``Node.create_subscription`` makes inside)
+    and not registered with the node, so the EventsExecutor, which takes the messages of every
+    subscription a node lists, leaves it alone; in the graph it is the node's, as with
+    ``ros2 bag record``. The topic name resolves and remaps as for ``create_subscription``.
+    """
+
+    def __init__(self, node: Node, msg_type, topic: str, qos: QoSProfile):
+        self.msg_type = msg_type
+        check_is_valid_msg_type(msg_type)   # also loads the type support, as rclpy does
+        with node.handle:
+            self.handle = _rclpy.Subscription(node.handle, msg_type, topic,
+                                              qos.get_c_qos_profile())
+
+    def get_publisher_count(self) -> int:
+        """Return the number of matched publishers."""
+        return self.handle.get_publisher_count()
+
+    def destroy(self) -> None:
+        """Destroy it (before its node)."""
+        self.handle.destroy_when_not_in_use()
+
+
 class TakeLoop:
     """The thread that takes every message of the recorded subscriptions and writes it.
 
@@ -214,6 +240,13 @@ class TakeLoop:
             self._stop.set()
         self._thread.join()
         return self.undrained()
+
+    def destroy_subscriptions(self) -> None:
+        """Destroy the subscriptions once the thread has stopped (after :meth:`drain`)."""
+        with self.lock:
+            subscriptions, self._subscriptions = list(self._subscriptions.values()), {}
+        for subscription in subscriptions:
+            subscription.destroy()
 
     def undrained(self) -> list[str]:
         """Return the topics not known to have delivered everything sent before the stop."""
@@ -312,7 +345,7 @@ class RecorderNode(Node):
             self.writer = BagWriter(output_dir, chunk_size=int(param("chunk_size").value))
         except BagError as exc:
             raise RecorderError(str(exc)) from None
-        self._take_node = None
+        self.take_loop = None
         try:
             self._start()
         except BaseException:   # whatever it is: leave a finalised (empty) bag
@@ -328,12 +361,6 @@ class RecorderNode(Node):
         self.get_logger().info(
             f"recording to {self.writer.path}; waiting for publishers of "
             f"{', '.join(self._pending)}")
-        # No executor spins this node: the take thread alone takes its subscriptions' messages.
-        # Its own arguments, so that a __node remap does not rename it; topics come resolved.
-        self._take_node = rclpy.create_node(
-            f"_{self.get_name()}_take", namespace=self.get_namespace(), context=self.context,
-            use_global_arguments=False, enable_rosout=False, start_parameter_services=False,
-            parameter_overrides=[Parameter("start_type_description_service", value=False)])
         self.take_loop = TakeLoop(self.writer, self.get_clock(),
                                   float(self.get_parameter("flush_period").value),
                                   self._on_take_error, self._on_gap)
@@ -398,8 +425,8 @@ class RecorderNode(Node):
             self._fail(str(exc))
             return
         qos = subscription_qos([info.qos_profile for info in offers], self.queue_depth)
-        subscription = self._take_node.create_subscription(
-            msg_class, resolved, lambda _: None, qos, raw=True)
+        # With the requested name: rcl expands and remaps it to `resolved` itself.
+        subscription = RawSubscription(self, msg_class, requested, qos)
         self.take_loop.add(resolved, subscription, len(infos))
         del self._pending[resolved]
         self.get_logger().info(
@@ -427,7 +454,7 @@ class RecorderNode(Node):
 
     def complete(self) -> bool:
         """Whether nothing was lost and (after the stop) every topic drained."""
-        tallies = self.take_loop.tallies.values() if self._take_node is not None else ()
+        tallies = self.take_loop.tallies.values() if self.take_loop is not None else ()
         return not any(t.lost for t in tallies) and not self._undrained
 
     def report(self) -> dict:
@@ -442,7 +469,7 @@ class RecorderNode(Node):
         """Message counts so far and what was lost or not drained, for logs and ~/stop."""
         counts = ", ".join(f"{name} {count}" for name, count in self.writer.counts.items())
         text = f"{self.writer.message_count} messages ({counts or 'no topics yet'})"
-        tallies = self.take_loop.tallies.items() if self._take_node is not None else ()
+        tallies = self.take_loop.tallies.items() if self.take_loop is not None else ()
         lost = ", ".join(f"{name} {t.lost}" for name, t in tallies if t.lost)
         if lost:
             text += f"; LOST samples: {lost}"
@@ -465,7 +492,7 @@ class RecorderNode(Node):
         ``quick`` (after a signal) bounds quiet and timeout by ``SIGNAL_DRAIN``: a node exits
         within a second of SIGINT or SIGTERM; ``~/stop`` is the way to drain fully.
         """
-        if self._take_node is not None and self._undrained is None:
+        if self.take_loop is not None and self._undrained is None:
             quiet, timeout = self.drain_quiet, self.drain_timeout
             if quick:
                 quiet, timeout = min(quiet, SIGNAL_DRAIN[0]), min(timeout, SIGNAL_DRAIN[1])
@@ -480,13 +507,13 @@ class RecorderNode(Node):
         if self.writer.closed:
             return False
         self.drain()
-        if self._take_node is not None:
+        if self.take_loop is not None:
             self.writer.custom_data.update({
                 "emps_recorder.complete": "true" if self.complete() else "false",
                 "emps_recorder.topics": json.dumps(self.report(), sort_keys=True),
             })
-        if log and self._take_node is not None:
-            self._take_node.destroy_node()
+        if log and self.take_loop is not None:
+            self.take_loop.destroy_subscriptions()
         self.writer.close()
         if log:
             log_level = self.get_logger().info if self.complete() else self.get_logger().error
@@ -494,9 +521,10 @@ class RecorderNode(Node):
         return True
 
     def destroy_node(self) -> None:
-        """Destroy the take node too (its subscriptions leave the graph)."""
-        if self._take_node is not None:
-            self._take_node.destroy_node()
+        """Destroy the recording subscriptions (after the drain) before the node."""
+        if self.take_loop is not None:
+            self.drain(quick=True)
+            self.take_loop.destroy_subscriptions()
         super().destroy_node()
 
     def _fail(self, message: str) -> None:
