@@ -2,12 +2,12 @@
 
 ``flood`` (this file run as a process) publishes ``N`` JointStates shaped like the plant's
 ``measurement`` (serialised once, published raw) round-robin on six topics (the realtime loop
-has six per-sample topics), reliable keep-all as the loop's writers (``LOOP_QOS``), as fast as
-flow control lets it, and waits until the recorder has acknowledged all. ``messages_per_s`` is
-the recorder's message count over the span of its log times (receive times) in the finalised
-bag, read with the mcap reader: a lower bound of its capacity, since the flood publisher may be
-the slower end. ``capacity_per_cpu_s`` is messages per CPU second of the recorder process (its
-polling included), what it would take with a core of its own.
+has six per-sample topics), reliable keep-all, as fast as flow control lets it, and waits until
+the recorder has acknowledged all. ``messages_per_s`` is the recorder's message count over the
+span of its log times (receive times) in the finalised bag, read with the mcap reader: a lower
+bound of its capacity, since the delivery may be the slower end. ``capacity_per_cpu_s`` is
+messages per CPU second of the recorder process (its polling included), what it would take
+with a core of its own.
 """
 
 from __future__ import annotations
@@ -29,14 +29,17 @@ def flood(count: int) -> dict:
     """Publish ``count`` messages over TOPICS once the recorder matched them all."""
     import rclpy
     from rclpy.duration import Duration
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
     from rclpy.serialization import serialize_message
     from sensor_msgs.msg import JointState
 
-    from emps_control.nodes.common import LOOP_QOS
-
     rclpy.init()
     node = rclpy.create_node("flood")
-    pubs = [node.create_publisher(JointState, topic, LOOP_QOS) for topic in TOPICS]
+    # Keep-all: a writer that runs ahead waits for the recorder (flow control) rather than
+    # overwriting what it has not taken, so the flood measures the recorder, never loses.
+    qos = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.VOLATILE)
+    pubs = [node.create_publisher(JointState, topic, qos) for topic in TOPICS]
     deadline = time.monotonic() + 60.0
     while not all(p.get_subscription_count() for p in pubs):
         if time.monotonic() > deadline:
