@@ -30,6 +30,7 @@ EXECUTABLES = {
     "emps_demo": "emps_control.demo:main",
     "emps_identify": "emps_control.identify:main",
     "emps_rig_replay": "emps_control.rig:main",
+    "emps_bag_reindex": "emps_control.bag_reindex:main",
 }
 
 EXEC_DEPENDS = {
