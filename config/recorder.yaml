@@ -10,7 +10,7 @@ recorder:
     discovery_timeout: 5.0      # s to wait for all topics' publishers before warning about the
                                 # missing ones (a topic that appears later is still recorded)
     queue_depth: 1000           # keep-last depth of a best-effort subscription (a reliable one
-                                # keeps all: flow control, the writers wait for the recorder)
+                                # keeps all: it drops nothing it has not handed over)
     drain_quiet: 3.5            # s: on stop, a topic whose publisher is idle has delivered all it
                                 # sent once quiet this long (> Fast DDS' 3 s heartbeat: repairs)
     drain_timeout: 8.0          # s: on stop, give up waiting for the topics after this long and
