@@ -87,7 +87,7 @@ PARAMETERS = {
                               "about the missing ones; a topic whose publisher appears later "
                               "is still recorded.", 0.0, 3600.0),
     "queue_depth": Spec("Keep-last depth of a best-effort subscription (reliable ones keep "
-                        "all, with flow control).", 1, 100000),
+                        "all).", 1, 100000),
     "drain_quiet": Spec("On stop: a topic with no new message for this long (s) has delivered "
                         "all its publishers sent.", 0.01, 60.0),
     "drain_timeout": Spec("On stop: give up waiting for the topics after this long (s) and "
@@ -125,8 +125,8 @@ def subscription_qos(offers: list, depth: int) -> QoSProfile:
 
     Reliable / transient-local only if every publisher offers it (else best-effort / volatile,
     which match everybody). Reliable is keep-all: the reader never drops a sample it has not
-    handed over, and a full reader holds the writers back (flow control). Best effort is
-    keep-last ``depth``: nothing can hold its writers back anyway.
+    handed over, and a full one stops acknowledging, which the lockstep plant waits for
+    (``ACK_PACE``). Best effort is keep-last ``depth``: nothing holds its writers back anyway.
     """
     reliable = all(o.reliability == ReliabilityPolicy.RELIABLE for o in offers)
     latched = all(o.durability == DurabilityPolicy.TRANSIENT_LOCAL for o in offers)
