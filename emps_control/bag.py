@@ -298,6 +298,8 @@ class BagWriter:
         self.mcap_path = self.path / f"{self.path.name}_0.mcap"
         self.metadata_path = self.path / "metadata.yaml"
         self.topics: dict[str, BagTopic] = {}
+        # metadata.yaml's custom_data (string -> string, as rosbag2): e.g. the recorder's report
+        self.custom_data: dict[str, str] = {}
         self.closed = False
         self._schemas: dict[str, int] = {}
         self._start_ns: int | None = None
@@ -476,7 +478,7 @@ class BagWriter:
                     "message_count": count,
                 }
             ],
-            "custom_data": None,
+            "custom_data": dict(self.custom_data) or None,
             "ros_distro": self.ros_distro,
         }
 
@@ -556,3 +558,20 @@ def read_bag(
             message = reader.deserialize(raw, connection.msgtype)
             result[connection.topic].append((timestamp, message))
     return result
+
+
+def recorded_samples(path: str | os.PathLike, period_ns: int,
+                     topics: Iterable[str] | None = None) -> dict[str, set[int]]:
+    """Per topic, the sample indices its messages in the bag carry (stamp over ``period_ns``).
+
+    The stamp is the header stamp, or ``clock`` of a ``rosgraph_msgs/Clock``; topics without
+    one give an empty set. Read with rosbags (:func:`read_bag`), independent of the writer.
+    """
+    samples = {}
+    for topic, messages in read_bag(path, topics).items():
+        found = samples[topic] = set()
+        for _, msg in messages:
+            stamp = msg.header.stamp if hasattr(msg, "header") else getattr(msg, "clock", None)
+            if stamp is not None:
+                found.add((stamp.sec * 1_000_000_000 + stamp.nanosec) // period_ns)
+    return samples
