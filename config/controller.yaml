@@ -37,6 +37,8 @@ controller:
       max_motor_velocity: 1000.0    # rad/s, |measured motor velocity|
       max_velocity: 2.0             # m/s, |reference velocity|
       max_acceleration: 100.0       # m/s^2, |reference acceleration|
+      max_jerk: 1000.0              # m/s^3, |reference jerk| = |a1 - a0| / Ts of its two points
+                                    # (5x the profiles' 200 m/s^3)
       max_prediction_samples: 20    # missing/invalid samples bridged by prediction-only
                                     # observer steps; more in a row give 0 V until resync
     resync:

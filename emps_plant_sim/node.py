@@ -46,7 +46,9 @@ the held command (lockstep does not wait for an answer to a sample it never sent
 The plant advances only when started: with ``autostart`` (default true) as soon as the loop is
 closed (a ``command`` publisher and a ``measurement`` subscriber are matched; in ``realtime``
 at once), else on ``~/start``. ``~/reset`` puts the plant back to rest at sample 0 (``/clock``
-restarts at 0, the counters too); downstream nodes see the measurement stamp go back.
+restarts at 0, the counters too) and announces the new run: ``plant_state`` carries ``run``,
+an id new at every start and reset, published before the run's first sample; downstream
+nodes take the measurement stamp going back as a reset only with a new ``run``.
 
 Topics (names relative, so ``-r __ns:=/axis1`` runs a second drive; ``/clock`` is absolute and
 is remapped per drive with ``-r /clock:=clock``) and QoS:
@@ -84,6 +86,7 @@ from __future__ import annotations
 
 import math
 import time
+import uuid
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -377,6 +380,7 @@ class PlantSimNode(Node):
         return self.step_force if t >= self.step_time - STEP_TIME_TOLERANCE else 0.0
 
     def _reset_counters(self) -> None:
+        self.run_id = uuid.uuid4().hex     # announced in plant_state: a new run begins
         self._sent: dict[int, int] = {}    # sample stamp ns -> monotonic ns of its measurement
         self.latency = LatencyHistogram()
         self.lockstep_misses = 0
@@ -478,6 +482,7 @@ class PlantSimNode(Node):
         self.watchdog = "ok"
         self._rate_mark = (time.monotonic(), self.sim.samples)
         self._last_command_wall = time.monotonic()
+        self._publish_state()        # the run id before the run's first sample
         self._publish_sample(reoffer=True)
         if self.timing_mode == "lockstep":
             self._arm_watchdog(self._watchdog_period())
@@ -485,7 +490,6 @@ class PlantSimNode(Node):
             self._ticker = self.create_timer(self.params.sample_period, self._on_tick,
                                              clock=self._steady)
         self.get_logger().info(f"started at sample {self.sim.samples} ({self.timing_mode})")
-        self._publish_state()
 
     def _watchdog_period(self, timeout: float | None = None) -> float:
         """Lockstep timeout, or the shorter re-offer period while the loop is not closed."""
@@ -654,6 +658,8 @@ class PlantSimNode(Node):
         self._reset_counters()
         if self.running:
             self.watchdog = "ok"
+        self._publish_state()        # the new run id before the run's first sample
+        if self.running:
             self._publish_sample(reoffer=True)
             if self._watchdog is not None:
                 self._arm_watchdog(self._watchdog_period())
@@ -661,7 +667,6 @@ class PlantSimNode(Node):
         response.message = (f"reset to rest at sample 0, t = 0 (clock restarted); was {before}"
                             f"{'; running' if self.running else '; waiting for ~/start'}")
         self.get_logger().info(response.message)
-        self._publish_state()
         return response
 
     # -- state ------------------------------------------------------------------------------
@@ -685,6 +690,7 @@ class PlantSimNode(Node):
                      f"{misses} miss(es), {self.late_commands} late"),
             values=[
                 _kv("running", self.running),
+                _kv("run", self.run_id),
                 _kv("timing_mode", self.timing_mode),
                 _kv("samples", samples),
                 _kv("time", self.sim.time),

@@ -180,7 +180,7 @@ class FakeLoop:
 
     def __init__(self, node, spin_until):
         from diagnostic_msgs.msg import DiagnosticArray
-        from rclpy.qos import QoSProfile, ReliabilityPolicy
+        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
         from sensor_msgs.msg import JointState
         from trajectory_msgs.msg import JointTrajectory
 
@@ -188,6 +188,9 @@ class FakeLoop:
         qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
         self.pub_meas = node.create_publisher(JointState, "measurement", qos)
         self.pub_ref = node.create_publisher(JointTrajectory, "reference", qos)
+        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.pub_plant_state = node.create_publisher(DiagnosticArray, "plant_state", latched)
         self.commands: dict[int, float] = {}
         self.state: dict = {}
         node.create_subscription(JointState, "command", self._on_command, qos)
@@ -196,6 +199,12 @@ class FakeLoop:
 
     def _on_command(self, msg):
         self.commands[_ns(msg.header.stamp)] = msg.effort[0]
+
+    def announce_run(self, run: str) -> None:
+        """Publish a plant_state with ``run``, as the plant does at start and ``~/reset``."""
+        from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+        self.pub_plant_state.publish(DiagnosticArray(status=[DiagnosticStatus(
+            name="plant_sim", values=[KeyValue(key="run", value=run)])]))
 
     def wait_connected(self):
         """Wait until the controller subscribes."""
@@ -307,13 +316,29 @@ def test_controller_rejects_bad_inputs_and_holds_a_safe_output(nodes, ros_node, 
     assert math.isfinite(loop.sample(k))
     loop.wait_state("safe_stop", "false")
     assert int(loop.state["resyncs"]) >= 1
-    # Plant reset (stamp 0) and a clock jump back by more than the stale window: new runs.
+    # Stamp 0 or a jump back without the plant announcing a new run: rejected, no reset.
     resets = int(loop.state["resets"])
+    rejected = int(loop.state["rejected_stamps"])
+    loop.announce_run("first")
+    spin_until(ros_node, lambda: False, 0.3)
+    loop.commands.pop(0)
+    assert loop.sample(0, answered=False, measurement_first=True) is None
+    loop.sample(k + 1)
+    loop.wait_state("rejected_stamps", rejected + 1)
+    assert loop.state["resets"] == str(resets), loop.state
+    # The plant announces a reset (a new run id): the next valid stamp going back is one.
+    loop.announce_run("second")
+    spin_until(ros_node, lambda: False, 0.3)
     assert math.isfinite(loop.sample(0, measurement_first=True))
     loop.wait_state("resets", resets + 1)
     for j in range(1, 400, 1):
         loop.sample(j)
-    loop.sample(100, measurement_first=True)    # 0.3 s back, not 0: a clock jump
+    # A clock jump back by 0.3 s: confirmed by three valid samples in a row, as a jump forward.
+    for j in (100, 101, 102):
+        loop.commands.pop(j * TS_NS)
+    for j in (100, 101):
+        assert loop.sample(j, answered=False, measurement_first=True) is None
+    assert math.isfinite(loop.sample(102, measurement_first=True))
     loop.wait_state("resets", resets + 2)
     assert controller.running, controller.log_text()
 
@@ -348,6 +373,120 @@ def test_reference_generator_ignores_bad_stamps(nodes, ros_node, spin_until):
     assert 9000 * TS_NS not in got and state["state"] == "running"
     assert generator.running
 
+
+
+@pytest.mark.ros
+def test_stale_empty_spoofed_and_replayed_messages_never_move_a_drive_at_rest(nodes, ros_node,
+                                                                               spin_until):
+    """Issue #12.4 with the three node processes: carriage at rest at 20 mm, lockstep.
+
+    Injected on ``measurement`` and ``reference`` while the loop runs: stamp 0 with a valid
+    carriage at 0 (a spoofed reset), empty messages, stale stamps, a replay of a measurement
+    of the motion, a far-future stamp; references at stamp 0 and for the coming samples at
+    0 mm, with points 1 ns apart and with a jerk beyond the limit. No reset, no profile
+    restart, no stall, the carriage within one encoder count.
+    """
+    from builtin_interfaces.msg import Duration
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import JointState
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+    deep = QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE)
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    truth: list = []
+    measured: list = []
+    state = {"controller": {}, "profile": {}, "plant": {}}
+    ros_node.create_subscription(JointState, "ground_truth", truth.append, deep, raw=True)
+    ros_node.create_subscription(JointState, "measurement", measured.append, deep, raw=True)
+    for topic, key in (("controller_state", "controller"), ("profile_state", "profile"),
+                       ("plant_state", "plant")):
+        ros_node.create_subscription(
+            DiagnosticArray, topic,
+            lambda m, key=key: state[key].update(_values(m)),
+            latched if key != "controller" else deep)
+    pub_meas = ros_node.create_publisher(JointState, "measurement", deep)
+    pub_ref = ros_node.create_publisher(JointTrajectory, "reference", deep)
+    procs = [
+        nodes.start("controller", launching.ros_args(params={"compensation": "injected"}),
+                    name="controller"),
+        nodes.start("reference_generator", launching.ros_args(params={
+            "profile": "unidirectional", "distance": 0.02, "dwell_after": 0.1}),
+            name="reference_generator"),
+        nodes.start("plant_sim", launching.ros_args(params={"lockstep_timeout": 5.0}),
+                    name="plant_sim"),
+    ]
+    for proc in procs:
+        assert proc.wait_for_log(r"\]: ready", READY), nodes.logs()
+
+    def last_truth():
+        m = deserialize_message(truth[-1], JointState)
+        return _ns(m.header.stamp) // TS_NS, m.position[2]
+
+    assert spin_until(ros_node, lambda: state["profile"].get("state") == "done"
+                      and len(truth) > 0, 60.0), (state, nodes.logs())
+    k_done = last_truth()[0]
+    assert spin_until(ros_node, lambda: last_truth()[0] > k_done + 300, 30.0), nodes.logs()
+    k0, x0 = last_truth()
+    assert abs(x0 - 0.02) < 5e-6, x0                        # at rest at 20 mm
+    before = dict(state["controller"]), dict(state["profile"]), dict(state["plant"])
+    assert before[0]["resets"] == "0" and before[1]["state"] == "done", before
+    replay = measured[len(measured) // 4]                   # a sample of the motion
+    n_truth = len(truth)
+
+    def meas(ns, position=0.0, empty=False):
+        msg = JointState() if empty else JointState(
+            name=["motor", "carriage"], position=[NAN, position], velocity=[0.0, NAN])
+        msg.header.stamp = _stamp(ns)
+        pub_meas.publish(msg)
+
+    def ref(ns, position=0.0, dt_ns=TS_NS, a1=0.0, empty=False):
+        points = [] if empty else [
+            JointTrajectoryPoint(positions=[position], velocities=[0.0], accelerations=[a],
+                                 time_from_start=Duration(nanosec=t))
+            for t, a in ((0, 0.0), (dt_ns, a1))]
+        msg = JointTrajectory(joint_names=[] if empty else ["carriage"], points=points)
+        msg.header.stamp = _stamp(ns)
+        pub_ref.publish(msg)
+
+    # One message at a time: a burst of more than the loop readers' depth (10) would push
+    # the real samples out of the controller's queue (see the README, "Reliability").
+    for _ in range(5):
+        k = last_truth()[0]          # (lags the loop by what the test has not read yet)
+        for inject in (
+                lambda: meas(0),                                # a spoofed reset: at 0 mm
+                lambda: meas(0, empty=True),                    # `ros2 topic pub ... "{}"`
+                lambda: meas((k - 50) * TS_NS, position=0.019),  # stale
+                lambda: pub_meas.publish(replay),               # replayed
+                lambda: meas((k + 5000) * TS_NS),               # far future
+                lambda: ref(0),                                 # stale, at 0 mm
+                lambda: ref((k + 100) * TS_NS, empty=True),
+                lambda: ref((k + 40) * TS_NS),                  # spoofed: a coming sample at 0 mm
+                lambda: ref((k + 80) * TS_NS),
+                lambda: ref((k + 150) * TS_NS, position=0.02, dt_ns=1),    # 1 ns apart
+                lambda: ref((k + 160) * TS_NS, position=0.02, a1=2.0)):    # 2000 m/s^3
+            inject()
+            spin_until(ros_node, lambda: False, 0.01)
+    k_end = last_truth()[0]
+    assert spin_until(ros_node, lambda: last_truth()[0] > k_end + 300, 30.0), nodes.logs()
+    after = dict(state["controller"]), dict(state["profile"]), dict(state["plant"])
+    positions = np.array([deserialize_message(d, JointState).position[2]
+                          for d in truth[n_truth:]])
+    print(f"\nat rest at {x0 * 1e3:.6f} mm from sample {k0}; {len(positions)} samples after: "
+          f"position {positions.min() * 1e3:.6f} .. {positions.max() * 1e3:.6f} mm; "
+          f"controller rejected stamps {after[0]['rejected_stamps']}, references "
+          f"{after[0]['rejected_references']}; generator rejected stamps "
+          f"{after[1]['rejected_stamps']}; last: {after[0]['last_rejection']}")
+    assert np.max(np.abs(positions - x0)) <= 1.25e-6
+    assert after[0]["resets"] == "0", after[0]
+    assert after[1]["state"] == "done" and after[1]["start_time"] == before[1]["start_time"]
+    assert after[2]["lockstep_misses"] == before[2]["lockstep_misses"], after[2]   # no stall
+    assert int(after[0]["rejected_stamps"]) >= 5 * 5 - 5     # (the replay may be a repeat)
+    assert int(after[0]["rejected_references"]) >= 5 * 4     # stamp 0, empty, 1 ns, jerk
+    assert int(after[1]["rejected_stamps"]) >= 5 * 3
+    assert all(proc.running for proc in procs), nodes.logs()
 
 # -- ROS: the plant ---------------------------------------------------------------------------
 

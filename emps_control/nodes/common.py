@@ -1,7 +1,7 @@
 """Helpers shared by the ROS nodes (plant_sim, reference_generator, controller, recorder).
 
 One place for what the nodes must agree on: the QoS of the loop topics, stamp <-> ns, the
-stamp rule of the loop, how a parameter is declared and described, and how a node process
+plant's run id, how a parameter is declared and described, and how a node process
 starts and ends (exit codes, fast exit from the command line).
 """
 
@@ -34,9 +34,6 @@ try:  # rclpy 7.1.6 (the pinned Jazzy wheels) has it; older Jazzy releases may n
 except ImportError:  # pragma: no cover
     EventsExecutor = None
 
-STALE_WINDOW = 0.1   # s: a stamp at most this far back (and not 0) is a stale message, not a reset
-FUTURE_WINDOW = 1.0  # s: a stamp further ahead than this is rejected ...
-FUTURE_CONFIRM = 3   # ... unless this many in a row go on from each other (a clock jump)
 PARAMETER_ERRORS = (InvalidParameterTypeException, InvalidParameterValueException)
 
 
@@ -107,35 +104,13 @@ def kv(key: str, value) -> KeyValue:
     return KeyValue(key=key, value=text)
 
 
-class StampGuard:
-    """The loop's rule for a new stamp ``ns`` against the last accepted one (both in ns).
-
-    Shared by the controller and the reference generator so both answer the same samples:
-    going back to 0 (a plant reset or restart) or by more than ``STALE_WINDOW`` (a clock jump
-    back) is a new run; going back less is a stale message. More than ``FUTURE_WINDOW`` ahead
-    is rejected unless ``FUTURE_CONFIRM`` such stamps in a row go on from each other (the
-    clock really jumped). What "the last accepted stamp" is stays with the caller.
-    """
-
-    def __init__(self):
-        self._future: list[int] = []
-
-    def problem(self, ns: int, last: int | None) -> str:
-        """Return '' if ``ns`` may be processed, else why not (from the past, far future)."""
-        if last is None:
-            return ""
-        if ns < last and ns != 0 and last - ns <= STALE_WINDOW * 1e9:
-            return f"is from the past ({(last - ns) * 1e-9:.6f} s before the last one)"
-        if ns - last > FUTURE_WINDOW * 1e9:
-            run = self._future
-            if run and 0 < ns - run[-1] <= FUTURE_WINDOW * 1e9:
-                run.append(ns)
-            else:
-                run[:] = [ns]
-            if len(run) < FUTURE_CONFIRM:
-                return f"is far in the future ({(ns - last) * 1e-9:.6f} s after the last one)"
-        self._future = []
-        return ""
+def plant_run(msg) -> str:
+    """Return the ``run`` of a ``plant_state`` message ("" if none): new at each start, reset."""
+    for status in msg.status[:1]:
+        for value in status.values:
+            if value.key == "run":
+                return value.value
+    return ""
 
 
 @dataclasses.dataclass(frozen=True)

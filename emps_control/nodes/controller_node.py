@@ -12,11 +12,15 @@ tacho motor velocity, the encoder carriage position and the reference of exactly
 are NaN or missing gives a prediction-only step (``Controller.step(None, None, ref)``).
 Samples are processed in stamp order; a pair older than the last step is dropped (counted);
 a repeated measurement of the sample just stepped (the plant re-offering its first sample) is
-answered with the same command again, without stepping twice. A
-measurement stamp that goes back (plant ``~/reset``) resets the observer and the friction
-model's filter (adapted ``M_S+-`` kept), so the next run starts like a fresh offline run; a
-reference stamp that does not go forward starts the generator's new run, and the pending
-references of the old one are dropped.
+answered with the same command again, without stepping twice. Validate, then act
+(:mod:`~emps_control.nodes.supervisor`): a measurement stamp that goes back is a new plant run
+only when the plant announced one (a new ``run`` in ``plant_state``, after ``~/reset`` or a
+restart) or after 3 valid measurements in a row confirm it; then the observer and the friction
+model's filter are reset (adapted ``M_S+-`` kept) and what is pending of the old run dropped,
+so the next run starts like a fresh offline run. Any other stamp going back is rejected and
+changes nothing. A reference must have two points one sample period apart, a jerk within
+``limits.max_jerk`` and a first point equal to what its predecessor announced; a rejected
+one never replaces a valid one of the same sample.
 
 Topics and QoS: ``measurement``, ``reference`` (in, keep last 10) and ``command`` (out, keep
 last 1000) reliable, volatile (lockstep must lose nothing); ``controller_state``
@@ -68,17 +72,28 @@ from emps_control.nodes.common import (
     LOOP_QOS,
     LOOP_READ_QOS,
     PARAMETER_ERRORS,
+    STATE_QOS,
     Spec,
-    StampGuard,
     declare_parameters,
     listened,
     node_defaults,
     ns_of,
+    plant_run,
     quiet_on_shutdown,
     reliable_qos,
     run_node,
 )
 from emps_control.nodes.common import kv as _kv
+from emps_control.nodes.supervisor import (
+    FUTURE_WINDOW,
+    REJECT,
+    REPEAT,
+    RESET,
+    SampleSupervisor,
+    continuity_problem,
+    measurement_problem,
+    reference_problem,
+)
 from emps_control.reference import ReferenceSample
 from emps_control.scenario import Setup
 from emps_plant_sim.params import PlantParamError, load_plant_params
@@ -87,7 +102,10 @@ NODE_NAME = "controller"
 CONFIG = "controller"
 TRACE_QOS = reliable_qos(1000)   # controller_state: one status per sample, as LOOP_QOS
 SAFE_OUTPUT = ControllerOutput(0.0, 0.0, 0.0, 0.0, 0.0, "safe_stop")
-MAX_PENDING = 100   # unpaired measurements / references kept (older ones are dropped)
+# Unpaired measurements / references kept: the oldest measurements are dropped, the references
+# furthest ahead (the next samples' are the ones the loop waits for; a flood of spoofed
+# future ones must not push them out).
+MAX_PENDING = 100
 
 class ControllerNodeError(RuntimeError):
     """The node cannot start with these parameters; the message is meant for the user."""
@@ -149,6 +167,8 @@ PARAMETERS = {
                                 1e-3, 100.0, read_only=False),
     "limits.max_acceleration": Spec("A reference acceleration beyond +- this is rejected "
                                     "(m/s^2)", 1e-3, 1.0e4, read_only=False),
+    "limits.max_jerk": Spec("A reference whose jerk (a1 - a0) / Ts is beyond +- this is "
+                            "rejected (m/s^3)", 1e-3, 1.0e7, read_only=False),
     "limits.max_prediction_samples": Spec(
         "Consecutive samples without a valid measurement that are bridged by prediction-only "
         "observer steps; after that the command is 0 V until a valid measurement returns "
@@ -192,11 +212,11 @@ class ControllerNode(Node):
         except (PlantParamError, DesignError, FrictionModelError, ValueError, OSError) as exc:
             raise ControllerNodeError(str(exc)) from None
         self.friction_model = self.controller.friction_model
-        self._meas: dict = {}     # stamp ns -> (motor velocity, carriage position, stamp)
-        self._refs: dict = {}     # stamp ns -> ReferenceSample
-        self._last_meas_ns: int | None = None
+        self._meas: dict = {}     # stamp ns -> ((motor velocity, carriage position), stamp)
+        self._refs: dict = {}     # stamp ns -> (ReferenceSample, next point) or None: rejected
+        self._expect = None       # (stamp ns, (p, v, a)): what the last reference used gave
+        self._held_position = 0.0    # position of the last reference used (m)
         self._last_step_ns: int | None = None
-        self._last_ref_ns: int | None = None
         self._last_command: JointState | None = None
         self.samples = 0
         self.dropped = 0
@@ -209,15 +229,14 @@ class ControllerNode(Node):
         self.safe_stop_samples = 0     # answered with the safe output 0 V
         self.safe_stop = False
         self._bad_run = 0              # consecutive samples without a valid measurement
-        self._stamp_guard = StampGuard()
-        self._last_ref = None          # (stamp ns, ReferenceSample, next point or None)
-        self._next_ref = None
         self.period_ns = round(self.controller.design.sample_period * 1e9)
+        self._supervisor = SampleSupervisor(self.period_ns)
 
         self._pub_command = self.create_publisher(JointState, "command", LOOP_QOS)
         self._pub_state = self.create_publisher(DiagnosticArray, "controller_state", TRACE_QOS)
         self.create_subscription(JointState, "measurement", self._on_measurement, LOOP_READ_QOS)
         self.create_subscription(JointTrajectory, "reference", self._on_reference, LOOP_READ_QOS)
+        self.create_subscription(DiagnosticArray, "plant_state", self._on_plant_state, STATE_QOS)
         self.create_service(SetBool, "~/set_enable", self._on_set_enable)
         self.create_service(SetBool, "~/set_adapt", self._on_set_adapt)
         self.create_service(Trigger, "~/reset_friction_model", self._on_reset_friction_model)
@@ -297,49 +316,47 @@ class ControllerNode(Node):
 
     @quiet_on_shutdown
     def _on_measurement(self, msg: JointState) -> None:
+        """Validate stamp and values first; only then reset, step or answer again."""
         ns = ns_of(msg.header.stamp)
-        verdict = self._check_stamp(ns)
-        if verdict:
-            self._reject("stamps", f"measurement stamp {ns * 1e-9:.9f} s {verdict}")
-            return
-        if self._last_meas_ns is not None and ns < self._last_meas_ns:
-            self._plant_reset(ns)
-        self._last_meas_ns = ns
-        if ns == self._last_step_ns:
-            # A re-offered sample (the plant's start-up handshake): the same answer again.
-            if self._last_command is not None:
-                self._pub_command.publish(self._last_command)
+        if ns % self.period_ns:
+            self._reject("stamps", f"measurement stamp {ns * 1e-9:.9f} s is not on the sample "
+                         f"grid ({self.period_ns} ns)")
             return
         values, problem = self._measurement_values(msg)
+        decision = self._supervisor.decide(ns, values is not None)
+        if decision.action == REJECT:
+            detail = f" (values: {problem})" if problem else ""
+            self._reject("stamps", f"measurement stamp {ns * 1e-9:.9f} s {decision.reason}"
+                         f"{detail}")
+            return
+        if decision.action == REPEAT:
+            # A re-offered sample (the plant's start-up handshake): the same answer again.
+            if ns == self._last_step_ns and self._last_command is not None:
+                self._pub_command.publish(self._last_command)
+            elif ns != self._last_step_ns and ns not in self._meas and values is not None:
+                self._meas[ns] = (values, msg.header.stamp)
+                self._try_step(ns)
+            return
+        if decision.action == RESET:
+            self._plant_reset(ns)
         if problem:
             self._reject("measurements", f"measurement at {ns * 1e-9:.6f} s: {problem}; "
                          "prediction-only observer step")
         self._meas[ns] = (values, msg.header.stamp)
         self._try_step(ns)
 
-    def _check_stamp(self, ns: int) -> str:
-        """'' if the stamp may be processed, else why not (from the past, far future, off grid).
-
-        Off the grid is checked here (the reference generator rounds to the sample instead);
-        past and future follow :class:`~emps_control.nodes.common.StampGuard` against the last
-        accepted measurement stamp.
-        """
-        if ns % self.period_ns:
-            return f"is not on the sample grid ({self.period_ns} ns)"
-        return self._stamp_guard.problem(ns, self._last_meas_ns)
+    @quiet_on_shutdown
+    def _on_plant_state(self, msg: DiagnosticArray) -> None:
+        self._supervisor.plant_state(plant_run(msg))
 
     def _measurement_values(self, msg: JointState) -> tuple[tuple | None, str]:
         """((motor velocity, carriage position), '') or (None, what is wrong)."""
+        problem = measurement_problem(msg.name, msg.position, msg.velocity)
+        if problem:
+            return None, problem
         names = list(msg.name)
-        if "motor" not in names or "carriage" not in names:
-            return None, f"joint names {names} lack 'motor' / 'carriage'"
-        if len(msg.velocity) != len(names) or len(msg.position) != len(names):
-            return None, (f"{len(msg.position)} position(s), {len(msg.velocity)} velocity(ies) "
-                          f"for {len(names)} name(s)")
         velocity = msg.velocity[names.index("motor")]
         position = msg.position[names.index("carriage")]
-        if not (math.isfinite(velocity) and math.isfinite(position)):
-            return None, f"motor velocity {velocity!r}, carriage position {position!r}"
         limits = self._limits
         if abs(position) > limits["limits.measured_position"]:
             return None, (f"carriage position {position!r} m beyond "
@@ -358,110 +375,114 @@ class ControllerNode(Node):
 
     @quiet_on_shutdown
     def _on_reference(self, msg: JointTrajectory) -> None:
+        """Keep the reference of a sample still to come; a rejected one replaces nothing.
+
+        A reference for the sample just stepped is a repeat (the generator answering a
+        re-offered sample): ignored; one for an earlier sample is stale: rejected. One more
+        than ``FUTURE_WINDOW`` ahead of the last measurement is rejected, so that a flood of
+        them cannot push the real ones out.
+        """
         ns = ns_of(msg.header.stamp)
         if self._last_step_ns is not None and ns <= self._last_step_ns:
-            return          # a repeated reference of a sample already stepped
-        if self._last_ref_ns is not None and ns <= self._last_ref_ns:
-            # The generator publishes in stamp order, one sample ahead: a stamp not after the
-            # last one starts a new run (plant reset) or repeats a sample, so what is pending
-            # from here on belongs to the old run.
-            for old in [s for s in self._refs if s >= ns]:
-                del self._refs[old]
-        self._last_ref_ns = ns
-        ref = self._parse_reference(msg)
-        if ref is None:
-            ref = self._substitute_reference(ns)
-        else:
-            self._last_ref = (ns, ref, self._next_ref)
-        self._refs[ns] = ref
+            if ns < self._last_step_ns:
+                self._reject("references", f"reference at {ns * 1e-9:.6f} s: stale (sample "
+                             f"{self._last_step_ns * 1e-9:.6f} s already stepped)")
+            return
+        last = self._supervisor.last
+        if last is not None and ns - last > FUTURE_WINDOW * 1e9:
+            self._reject("references", f"reference at {ns * 1e-9:.6f} s: "
+                         f"{(ns - last) * 1e-9:.6f} s after the last measurement")
+            return
+        parsed = self._parse_reference(msg, self._expected(ns))
+        if parsed is not None:
+            self._refs[ns] = parsed
+        elif ns not in self._refs:
+            self._refs[ns] = None         # the substitute is chosen when the sample steps
         self._try_step(ns)
 
-    def _substitute_reference(self, ns: int) -> ReferenceSample:
-        """Return a reference for a sample whose reference was invalid: no NaN, no jump.
+    def _expected(self, ns: int) -> tuple | None:
+        """(p, v, a) that the reference used for the sample before gave for ``ns``, or None."""
+        expect = self._expect
+        return expect[1] if expect is not None and expect[0] == ns else None
 
-        The previous message's second point (the profile at this sample, jerk 0) if that
-        message was for the sample before, else the last valid position at rest.
+    def _reference_for(self, ns: int, entry) -> ReferenceSample:
+        """Return the reference to step ``ns`` with; remember what it gives for the next one.
+
+        The kept reference if it goes on from the one before (checked again here: it may
+        have arrived before that one was used), else a substitute: what the one before gave
+        for this sample (jerk 0), or the last position at rest. Only a substitute at rest
+        gives the next sample something to be checked against: a spoofed reference never
+        moves a carriage at rest, a restarted generator's is refused until a plant reset.
         """
-        if self._last_ref is None:
-            return ReferenceSample(0.0, 0.0, 0.0, 0.0)
-        last_ns, last, following = self._last_ref
-        if ns - last_ns == self.period_ns and following is not None:
-            ref = ReferenceSample(following[0], following[1], following[2], 0.0)
+        expected = self._expected(ns)
+        if entry is not None and expected is not None:
+            problem = continuity_problem(entry[0][:3], expected)
+            if problem:
+                self._reject("references", f"reference at {ns * 1e-9:.6f} s: {problem}; "
+                             "using the predicted / held reference")
+                entry = None
+        if entry is not None:
+            ref, following = entry
         else:
-            ref = ReferenceSample(last.position, 0.0, 0.0, 0.0)
-        self._last_ref = (ns, ref, None)
+            if expected is not None:
+                ref = ReferenceSample(*expected, 0.0)
+            else:
+                ref = ReferenceSample(self._held_position, 0.0, 0.0, 0.0)
+            at_rest = ref.velocity == 0.0 and ref.acceleration == 0.0
+            following = (ref.position, 0.0, 0.0) if at_rest else None
+        self._expect = (ns + self.period_ns, following) if following is not None else None
+        self._held_position = ref.position
         return ref
 
-    def _parse_reference(self, msg: JointTrajectory) -> ReferenceSample | None:
-        """Return the reference of the stamp (jerk rebuilt as (a1 - a0) / Ts), None if bad."""
-        names = list(msg.joint_names)
-        index = names.index("carriage") if "carriage" in names else None
-        problem = "" if index is not None else f"joint names {names} lack 'carriage'"
-        ref = None
-        self._next_ref = None
-        try:
-            if index is not None:
-                p0 = msg.points[0]
-                a0 = p0.accelerations[index]
-                jerk = 0.0
-                if len(msg.points) > 1:
-                    p1 = msg.points[1]
-                    dt_ns = ns_of(p1.time_from_start) - ns_of(p0.time_from_start)
-                    jerk = (p1.accelerations[index] - a0) / (dt_ns / 1e9)
-                    self._next_ref = (float(p1.positions[index]), float(p1.velocities[index]),
-                                      float(p1.accelerations[index]))
-                ref = ReferenceSample(float(p0.positions[index]), float(p0.velocities[index]),
-                                      float(a0), float(jerk))
-        except (IndexError, ZeroDivisionError):
-            problem = "need two points with positions, velocities, accelerations of 'carriage'"
-        limits = self._limits
-        if ref is not None:
-            values = list(ref) + list(self._next_ref or ())
-            if not all(math.isfinite(v) for v in values):
-                problem = f"non-finite values {values}"
-            elif abs(ref.position) > limits["limits.travel"]:
-                problem = (f"position {ref.position!r} m beyond the travel "
-                           f"+-{limits['limits.travel']:g} m")
-            elif abs(ref.velocity) > limits["limits.max_velocity"]:
-                problem = (f"velocity {ref.velocity!r} m/s beyond "
-                           f"+-{limits['limits.max_velocity']:g} m/s")
-            elif abs(ref.acceleration) > limits["limits.max_acceleration"]:
-                problem = (f"acceleration {ref.acceleration!r} m/s^2 beyond "
-                           f"+-{limits['limits.max_acceleration']:g} m/s^2")
+    def _parse_reference(self, msg: JointTrajectory, expected) -> tuple | None:
+        """Return (reference of the stamp, next point), or None (counted) if it is bad.
+
+        See :func:`~emps_control.nodes.supervisor.reference_problem`; the jerk is rebuilt as
+        (a1 - a0) / Ts.
+        """
+        ns = ns_of(msg.header.stamp)
+        problem = reference_problem(msg, self.period_ns, self._limits, expected)
         if problem:
-            self._next_ref = None
-            self._reject("references", f"reference at {ns_of(msg.header.stamp) * 1e-9:.6f} s: "
-                         f"{problem}; using the predicted / held reference")
+            self._reject("references", f"reference at {ns * 1e-9:.6f} s: {problem}; using "
+                         "the predicted / held reference")
             return None
-        return ref
+        index = list(msg.joint_names).index("carriage")
+        p0, p1 = msg.points[0], msg.points[1]
+        a0, a1 = p0.accelerations[index], p1.accelerations[index]
+        ref = ReferenceSample(float(p0.positions[index]), float(p0.velocities[index]),
+                              float(a0), float((a1 - a0) / (self.period_ns * 1e-9)))
+        return ref, (float(p1.positions[index]), float(p1.velocities[index]), float(a1))
 
     def _plant_reset(self, ns: int) -> None:
-        """Start over: the measurement stamp went back, a new plant run begins at ``ns``."""
+        """Start over: a new plant run begins at ``ns`` (see :class:`SampleSupervisor`)."""
         self.resets += 1
         keep = bool(self._limits["resync.keep_adapted"])
         self.controller.reset(keep_adapted=keep)
+        # What is pending belongs to the old run (the new run's references come after its
+        # first measurement, or again when the plant re-offers it).
         self._meas.clear()
-        # The references pending stay: the new run's are already here or on their way, and
-        # those of the old run go when the first of the new run arrives (see _on_reference).
+        self._refs.clear()
+        self._expect = None
         self._last_step_ns = None
         self._last_command = None
-        self._last_ref = None
         self._bad_run = 0
         self.safe_stop = False
         self.get_logger().info(
-            f"measurement time went back to {ns * 1e-9:.6f} s (plant reset, restart or clock "
-            f"jump): observer and friction filter reset, adapted M_S+- "
+            f"new plant run at {ns * 1e-9:.6f} s (a reset or restart the plant announced, or a "
+            f"confirmed clock jump back): observer and friction filter reset, adapted M_S+- "
             f"{'kept' if keep else 'back to their initial values'}")
 
     def _try_step(self, ns: int) -> None:
         if ns not in self._meas or ns not in self._refs:
-            for pending in (self._meas, self._refs):
-                while len(pending) > MAX_PENDING:
-                    del pending[min(pending)]
-                    self.dropped += 1
+            while len(self._meas) > MAX_PENDING:
+                del self._meas[min(self._meas)]
+                self.dropped += 1
+            while len(self._refs) > MAX_PENDING:
+                del self._refs[max(self._refs)]
+                self.dropped += 1
             return
         values, stamp = self._meas.pop(ns)
-        ref = self._refs.pop(ns)
+        entry = self._refs.pop(ns)
         for pending in (self._meas, self._refs):
             for old in [s for s in pending if s < ns]:
                 del pending[old]
@@ -470,6 +491,7 @@ class ControllerNode(Node):
             self.dropped += 1
             return
         previous, self._last_step_ns = self._last_step_ns, ns
+        ref = self._reference_for(ns, entry)
         limit = int(self._limits["limits.max_prediction_samples"])
         keep = bool(self._limits["resync.keep_adapted"])
         controller = self.controller

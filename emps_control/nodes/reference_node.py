@@ -20,8 +20,10 @@ velocities (m/s), accelerations (m/s^2): ``time_from_start`` 0 with the profile 
 Before the profile is started the generator publishes the hold position (at rest); after it
 ends, the end position. ``~/start`` (std_srvs/Trigger) starts it at the next sample not yet
 published (two samples after the measurement being answered), parameter
-``autostart`` at the first measurement (and again after a plant reset, seen as the measurement
-stamp going back). State changes (idle, running, done) are logged and published on
+``autostart`` at the first measurement (and again after a plant reset: a stamp going back
+that the plant announced with a new ``run`` in ``plant_state``, the rule the controller
+follows, :mod:`~emps_control.nodes.supervisor`; a stale, replayed or spoofed stamp is not
+answered and restarts nothing). State changes (idle, running, done) are logged and published on
 ``profile_state`` (diagnostic_msgs/DiagnosticArray, reliable, keep last 1, transient local).
 ``reference`` is reliable and volatile like the other loop topics (the writer keeps 1000
 samples). A repeated measurement stamp (the plant re-offering its first sample) is answered
@@ -52,15 +54,22 @@ from emps_control.nodes.common import (
     PARAMETER_ERRORS,
     STATE_QOS,
     Spec,
-    StampGuard,
     declare_parameters,
     node_defaults,
     ns_of,
+    plant_run,
     quiet_on_shutdown,
     run_node,
     stamp_of,
 )
 from emps_control.nodes.common import kv as _kv
+from emps_control.nodes.supervisor import (
+    REJECT,
+    REPEAT,
+    RESET,
+    SampleSupervisor,
+    measurement_problem,
+)
 from emps_control.reference import (
     PROFILE_NAMES,
     Profile,
@@ -133,11 +142,12 @@ class ReferenceNode(Node):
         self._off_grid_warned = False
         self._last_msgs: list[JointTrajectory] = []
         self.rejected_stamps = 0
-        self._stamp_guard = StampGuard()
+        self._supervisor = SampleSupervisor(self.period_ns)
 
         self._pub_reference = self.create_publisher(JointTrajectory, "reference", LOOP_QOS)
         self._pub_state = self.create_publisher(DiagnosticArray, "profile_state", STATE_QOS)
         self.create_subscription(JointState, "measurement", self._on_measurement, LOOP_READ_QOS)
+        self.create_subscription(DiagnosticArray, "plant_state", self._on_plant_state, STATE_QOS)
         self.create_service(Trigger, "~/start", self._on_start)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self._publish_state(None)
@@ -188,38 +198,42 @@ class ReferenceNode(Node):
                                f"(duration {self.profile.duration:.6g} s)")
         self._publish_state(k)
 
-    def _stamp_problem(self, ns: int) -> str:
-        """Apply the controller's stamp rule: '' or why this stamp is not answered.
-
-        The last accepted stamp is that of the last sample (``_last_k``), on the grid.
-        """
-        last = None if self._last_k is None else self._last_k * self.period_ns
-        return self._stamp_guard.problem(ns, last)
+    @quiet_on_shutdown
+    def _on_plant_state(self, msg: DiagnosticArray) -> None:
+        self._supervisor.plant_state(plant_run(msg))
 
     @quiet_on_shutdown
     def _on_measurement(self, msg: JointState) -> None:
+        """Decide what the stamp is (as the controller does), then answer it.
+
+        The stamps are compared on the sample grid (an off-grid stamp is rounded to its
+        sample, warned once); the values only decide whether the message may start a new run
+        or jump: a stamp going back restarts the profile only as the controller resets.
+        """
         ns = ns_of(msg.header.stamp)
-        problem = self._stamp_problem(ns)
-        if problem:
-            self.rejected_stamps += 1
-            self.get_logger().warning(f"measurement stamp {ns * 1e-9:.9f} s {problem}: not "
-                                      f"answered ({self.rejected_stamps} so far)",
-                                      throttle_duration_sec=1.0)
-            self._publish_state(self._last_k)
-            return
         k, rest = divmod(ns + self.period_ns // 2, self.period_ns)
         if rest != self.period_ns // 2 and not self._off_grid_warned:
             self._off_grid_warned = True
             self.get_logger().warning(f"measurement stamp {ns} ns is not a multiple of the "
                                       f"sample period {self.period_ns} ns; using sample {k}")
-        if self._last_k is not None and k <= self._last_k:
-            if k == self._last_k:
-                # A re-offered sample (the plant's start-up handshake): the same answer again.
-                for out in self._last_msgs:
-                    self._pub_reference.publish(out)
-                return
-            self.get_logger().info(f"measurement time went back from sample {self._last_k} to "
-                                   f"{k}: plant reset, reference back to rest at its start")
+        valid = not measurement_problem(msg.name, msg.position, msg.velocity)
+        decision = self._supervisor.decide(k * self.period_ns, valid)
+        if decision.action == REJECT:
+            self.rejected_stamps += 1
+            self.get_logger().warning(f"measurement stamp {ns * 1e-9:.9f} s "
+                                      f"{decision.reason}: not answered "
+                                      f"({self.rejected_stamps} so far)",
+                                      throttle_duration_sec=1.0)
+            self._publish_state(self._last_k)
+            return
+        if decision.action == REPEAT:
+            # A re-offered sample (the plant's start-up handshake): the same answer again.
+            for out in self._last_msgs:
+                self._pub_reference.publish(out)
+            return
+        if decision.action == RESET:
+            self.get_logger().info(f"new plant run at sample {k} (was {self._last_k}): "
+                                   "reference back to rest at its start")
             self.state, self._k_start, self._offset = IDLE, None, 0.0
             self.hold = self.profile.start_position
             self._next_k = None

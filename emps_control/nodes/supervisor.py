@@ -1,0 +1,175 @@
+"""What a loop message's stamp means, decided before a node acts on it (no rclpy here).
+
+The controller and the reference generator follow the plant's time through the measurement
+stamps. One stale, replayed, empty or spoofed message must not restart their run: a stamp that
+goes back is a new plant run only when the plant announces one (a new ``run`` in its
+``plant_state``) or when ``CONFIRM`` valid measurements of consecutive samples come in a
+row, the same confirmation a jump forward needs. Everything else that goes back is rejected, and a
+rejected message changes nothing: the nodes validate first (stamp and values) and act after.
+
+Kept free of rclpy so that the rule is unit-tested in milliseconds and both nodes answer the
+same samples.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+FUTURE_WINDOW = 1.0  # s: a stamp further ahead than this is a jump ...
+CONFIRM = 3          # ... taken only once this many valid ones follow each other sample by sample
+NEXT, REPEAT, RESET, REJECT = "next", "repeat", "reset", "reject"
+# A reference's first point is the profile sample its predecessor gave as the second point,
+# computed again: equal to float rounding (relative; absolute 1e-3 of it, i.e. 1e-12 m).
+CONTINUITY_TOLERANCE = 1e-9
+
+
+@dataclasses.dataclass(frozen=True)
+class Decision:
+    """What to do with a measurement: ``action`` (NEXT, REPEAT, RESET, REJECT) and why not."""
+
+    action: str
+    reason: str = ""
+
+
+def measurement_problem(names, positions, velocities) -> str:
+    """'' if a JointState has a finite motor velocity and carriage position, else what is wrong."""
+    names = list(names)
+    if "motor" not in names or "carriage" not in names:
+        return f"joint names {names} lack 'motor' / 'carriage'"
+    if len(velocities) != len(names) or len(positions) != len(names):
+        return (f"{len(positions)} position(s), {len(velocities)} velocity(ies) for "
+                f"{len(names)} name(s)")
+    velocity = velocities[names.index("motor")]
+    position = positions[names.index("carriage")]
+    if not (math.isfinite(velocity) and math.isfinite(position)):
+        return f"motor velocity {velocity!r}, carriage position {position!r}"
+    return ""
+
+
+def reference_problem(msg, period_ns: int, limits: dict, announced: tuple | None) -> str:
+    """'' if a JointTrajectory reference may be used, else what is wrong with it.
+
+    ``limits``: the controller's ``limits.travel``, ``limits.max_velocity``,
+    ``limits.max_acceleration``, ``limits.max_jerk``.
+
+    ``announced``: (position, velocity, acceleration) that the valid reference of the sample
+    before gave for this one as its second point, or None.
+    """
+    names = list(msg.joint_names)
+    if "carriage" not in names:
+        return f"joint names {names} lack 'carriage'"
+    index = names.index("carriage")
+    try:
+        points = [(p.positions[index], p.velocities[index], p.accelerations[index])
+                  for p in msg.points[:2]]
+    except IndexError:
+        points = []
+    if len(points) < 2:
+        return "need two points with positions, velocities, accelerations of 'carriage'"
+    values = [v for point in points for v in point]
+    if not all(math.isfinite(v) for v in values):
+        return f"non-finite values {values}"
+    dt_ns = _ns(msg.points[1].time_from_start) - _ns(msg.points[0].time_from_start)
+    if dt_ns != period_ns:
+        return f"points {dt_ns} ns apart, not the sample period {period_ns} ns"
+    checks = (("position", 0, "m", "limits.travel"),
+              ("velocity", 1, "m/s", "limits.max_velocity"),
+              ("acceleration", 2, "m/s^2", "limits.max_acceleration"))
+    for what, i, unit, limit in checks:
+        for point in points:
+            if abs(point[i]) > limits[limit]:
+                return f"{what} {point[i]!r} {unit} beyond +-{limits[limit]:g} {unit}"
+    jerk = (points[1][2] - points[0][2]) / (period_ns * 1e-9)
+    if abs(jerk) > limits["limits.max_jerk"]:
+        return f"jerk {jerk!r} m/s^3 beyond +-{limits['limits.max_jerk']:g} m/s^3"
+    if announced is not None:
+        return continuity_problem(points[0], announced)
+    return ""
+
+
+
+def continuity_problem(point, announced) -> str:
+    """'' if ``point`` (p, v, a) is what the sample before ``announced`` for it (to rounding)."""
+    for what, unit, value, before in zip(("position", "velocity", "acceleration"),
+                                         ("m", "m/s", "m/s^2"), point, announced):
+        if not math.isclose(value, before, rel_tol=CONTINUITY_TOLERANCE,
+                            abs_tol=CONTINUITY_TOLERANCE * 1e-3):
+            return (f"{what} {value!r} {unit}, but the reference of the sample before gave "
+                    f"{before!r} {unit} for this one")
+    return ""
+
+
+def _ns(duration) -> int:
+    return duration.sec * 1_000_000_000 + duration.nanosec
+
+
+class SampleSupervisor:
+    """The stamp rule of one node: the last accepted stamp, the plant's run, jump confirmation.
+
+    Call :meth:`plant_state` with the ``run`` and stamp of every ``plant_state`` received and
+    :meth:`decide` with every measurement stamp and whether its values are valid. Only
+    :meth:`decide` moves the last stamp, and only for a valid measurement (or an invalid one
+    of the next samples, which the controller bridges with a prediction-only step).
+    """
+
+    def __init__(self, period_ns: int, future_window: float = FUTURE_WINDOW,
+                 confirm: int = CONFIRM):
+        self.period_ns = period_ns
+        self.window_ns = round(future_window * 1e9)
+        self.confirm = confirm
+        self.last: int | None = None        # last accepted measurement stamp (ns)
+        self.run: str | None = None         # the plant's run id, as last announced
+        self.reset_announced = False        # the plant began a new run not yet seen here
+        self._jump: list[int] = []          # valid stamps of a jump not yet confirmed
+
+    def plant_state(self, run: str) -> None:
+        """Take the plant's run id: a new one announces a reset (or a restarted plant).
+
+        The first one seen announces nothing (it is the run this node joins, as far as it can
+        tell: a plant_state may arrive after the first measurements).
+        """
+        if not run:
+            return
+        if self.run is not None and run != self.run:
+            self.reset_announced = True
+        self.run = run
+
+    def decide(self, ns: int, valid: bool) -> Decision:
+        """Decide what the measurement stamped ``ns`` is, and accept it unless REJECT."""
+        last = self.last
+        if last is None:
+            if not valid:
+                return Decision(REJECT, "is the first one and its values are invalid")
+            return self._accept(ns, NEXT)
+        if ns == last and not self.reset_announced:
+            return Decision(REPEAT)
+        if ns <= last:
+            if valid and self.reset_announced:
+                return self._accept(ns, RESET)
+            if valid and self._confirmed(ns):
+                return self._accept(ns, RESET)
+            return Decision(REJECT, f"is from the past ({(last - ns) * 1e-9:.6f} s before the "
+                                    "last one) and the plant announced no reset")
+        if ns - last > self.window_ns:
+            if valid and self._confirmed(ns):
+                return self._accept(ns, NEXT)
+            return Decision(REJECT, f"is far in the future ({(ns - last) * 1e-9:.6f} s after "
+                                    "the last one)")
+        return self._accept(ns, NEXT)
+
+    def _confirmed(self, ns: int) -> bool:
+        """Count ``ns`` into the jump being confirmed; whether it now has ``confirm`` stamps."""
+        jump = self._jump
+        if jump and ns - jump[-1] == self.period_ns:
+            jump.append(ns)
+        else:
+            jump[:] = [ns]
+        return len(jump) >= self.confirm
+
+    def _accept(self, ns: int, action: str) -> Decision:
+        self.last = ns
+        self._jump = []
+        if action == RESET:
+            self.reset_announced = False
+        return Decision(action)
