@@ -102,6 +102,7 @@ from emps_control.nodes.common import (
     LOOP_QOS,
     LOOP_READ_QOS,
     PARAMETER_ERRORS,
+    SERVICE_QOS,
     STATE_QOS,
     Spec,
     declare_parameters,
@@ -309,8 +310,10 @@ class PlantSimNode(Node):
                            if get("publish_clock").value else None)
         self._sub_command = self.create_subscription(JointState, "command", self._on_command,
                                                      LOOP_READ_QOS)
-        self.create_service(Trigger, "~/start", self._on_start)
-        self.create_service(Trigger, "~/reset", self._on_reset)
+        self.create_service(Trigger, "~/start", self._on_start,
+                            qos_profile=SERVICE_QOS)
+        self.create_service(Trigger, "~/reset", self._on_reset,
+                            qos_profile=SERVICE_QOS)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.create_timer(STATE_PERIOD, self._on_state_timer, clock=self._steady)
 

@@ -488,6 +488,40 @@ def test_stale_empty_spoofed_and_replayed_messages_never_move_a_drive_at_rest(no
     assert int(after[1]["rejected_stamps"]) >= 5 * 3
     assert all(proc.running for proc in procs), nodes.logs()
 
+
+@pytest.mark.ros
+def test_services_answer_300_requests_in_flight(nodes, ros_node, spin_until):
+    """Issue #12.6: 300 concurrent calls, 150 from one client and 150 from five, all answered.
+
+    rclpy's default service QoS keeps 10 requests: the 11th of a burst was dropped without a
+    word. Answered means a response each, success or a refusal that says why.
+    """
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from std_srvs.srv import SetBool, Trigger
+
+    controller = nodes.start("controller", [], name="controller")
+    plant = nodes.start("plant_sim", launching.ros_args(params={"autostart": False}),
+                        name="plant_sim")
+    for proc in (controller, plant):
+        assert proc.wait_for_log(r"\]: ready", READY), nodes.logs()
+    deep = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+    one = ros_node.create_client(SetBool, "controller/set_enable", qos_profile=deep)
+    five = [ros_node.create_client(Trigger, "plant_sim/start", qos_profile=deep)
+            for _ in range(5)]
+    for client in (one, *five):
+        assert client.wait_for_service(20.0), client.srv_name
+    spin_until(ros_node, lambda: False, 0.5)      # the server has matched every client
+    futures = [one.call_async(SetBool.Request(data=True)) for _ in range(150)]
+    futures += [client.call_async(Trigger.Request()) for _ in range(30) for client in five]
+    spin_until(ros_node, lambda: all(f.done() for f in futures), 30.0)
+    answered = [f.result() for f in futures if f.done()]
+    print(f"\n{len(answered)} of {len(futures)} answered")
+    assert len(answered) == len(futures)
+    assert all(r.success and r.message == "enable: true -> true" for r in answered[:150])
+    starts = answered[150:]
+    assert sum(r.success for r in starts) == 1          # one starts it, 149 are refused ...
+    assert all("already running" in r.message for r in starts if not r.success)   # ... visibly
+
 # -- ROS: the plant ---------------------------------------------------------------------------
 
 def _plant_state(ros_node):

@@ -54,6 +54,10 @@ def reliable_qos(depth: int, transient_local: bool = False) -> QoSProfile:
 LOOP_QOS = reliable_qos(1000)
 LOOP_READ_QOS = reliable_qos(10)
 STATE_QOS = reliable_qos(1, transient_local=True)    # latched state (plant_state, profile_state)
+# The nodes' services: rclpy's default service QoS keeps 10 requests (and responses), so the
+# 11th of a burst of concurrent calls was dropped without an answer. 1000 answers any burst a
+# user can plausibly send (tested with 300 in flight); each request is still served in turn.
+SERVICE_QOS = reliable_qos(1000)
 
 
 def stamp_of(ns: int) -> Time:

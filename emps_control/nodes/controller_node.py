@@ -72,6 +72,7 @@ from emps_control.nodes.common import (
     LOOP_QOS,
     LOOP_READ_QOS,
     PARAMETER_ERRORS,
+    SERVICE_QOS,
     STATE_QOS,
     Spec,
     declare_parameters,
@@ -237,9 +238,12 @@ class ControllerNode(Node):
         self.create_subscription(JointState, "measurement", self._on_measurement, LOOP_READ_QOS)
         self.create_subscription(JointTrajectory, "reference", self._on_reference, LOOP_READ_QOS)
         self.create_subscription(DiagnosticArray, "plant_state", self._on_plant_state, STATE_QOS)
-        self.create_service(SetBool, "~/set_enable", self._on_set_enable)
-        self.create_service(SetBool, "~/set_adapt", self._on_set_adapt)
-        self.create_service(Trigger, "~/reset_friction_model", self._on_reset_friction_model)
+        self.create_service(SetBool, "~/set_enable", self._on_set_enable,
+                            qos_profile=SERVICE_QOS)
+        self.create_service(SetBool, "~/set_adapt", self._on_set_adapt,
+                            qos_profile=SERVICE_QOS)
+        self.create_service(Trigger, "~/reset_friction_model", self._on_reset_friction_model,
+                            qos_profile=SERVICE_QOS)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         d = self.controller.design
         self.get_logger().info(

@@ -52,6 +52,7 @@ from emps_control.nodes.common import (
     LOOP_QOS,
     LOOP_READ_QOS,
     PARAMETER_ERRORS,
+    SERVICE_QOS,
     STATE_QOS,
     Spec,
     declare_parameters,
@@ -148,7 +149,8 @@ class ReferenceNode(Node):
         self._pub_state = self.create_publisher(DiagnosticArray, "profile_state", STATE_QOS)
         self.create_subscription(JointState, "measurement", self._on_measurement, LOOP_READ_QOS)
         self.create_subscription(DiagnosticArray, "plant_state", self._on_plant_state, STATE_QOS)
-        self.create_service(Trigger, "~/start", self._on_start)
+        self.create_service(Trigger, "~/start", self._on_start,
+                            qos_profile=SERVICE_QOS)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self._publish_state(None)
         self.get_logger().info(f"ready: {self.profile!r}, "
