@@ -84,6 +84,7 @@ answers.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 import uuid
@@ -135,6 +136,7 @@ LATENCY_BINS = 1000     # ... up to 10 ms; longer latencies share the last bin
 # In lockstep the plant steps on through lost samples within one command callback: at 1.0 it
 # would never return to the executor, and near it the runs of lost samples get long.
 MAX_DROP_FRACTION = 0.9
+LOAD_FORCE_FACTOR = 4.0  # |step_force| <= this x (max motor torque / i): "a few times over"
 SENT_KEPT = 256         # samples whose publication time is kept for the latency of late commands
 NAN = float("nan")
 
@@ -203,7 +205,8 @@ PARAMETERS.update({
                       "false: wait for ~/start (bool)"),
     "publish_clock": Spec("Publish the sim time on /clock (bool); remap /clock per drive"),
     "disturbance.step_force": Spec("Load force F_l from step_time on; > 0 pushes the carriage "
-                                   "towards negative x (N)", -_BIG, _BIG, read_only=False),
+                                   "towards negative x; at most LOAD_FORCE_FACTOR times what the "
+                                   "full motor torque holds (N)", -_BIG, _BIG, read_only=False),
     "disturbance.step_time": Spec("Sim time at which the load force steps to step_force (s)",
                                   0.0, _BIG, read_only=False),
 })
@@ -273,13 +276,8 @@ class PlantSimNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__(NODE_NAME, **kwargs)
-        self._declare_parameters()
+        self.params = self._declare_parameters()
         get = self.get_parameter
-        flat = {name: get(name).value for name in PARAMETER_NAMES}
-        try:
-            self.params = PlantParams.from_dict(flat)
-        except PlantParamError as exc:
-            raise PlantNodeError(str(exc)) from None
         self.timing_mode = get("timing_mode").value
         if self.timing_mode not in TIMING_MODES:
             raise PlantNodeError(f"timing_mode '{self.timing_mode}': choose one of "
@@ -334,9 +332,28 @@ class PlantSimNode(Node):
 
     # -- parameters -------------------------------------------------------------------------
 
-    def _declare_parameters(self) -> None:
+    def _declare_parameters(self) -> PlantParams:
+        """Declare the drive's parameters, then the node's, whose ranges follow from the drive.
+
+        ``disturbance.step_force``: up to ``LOAD_FORCE_FACTOR`` times the load force the full
+        motor torque holds (the saturation tests need more than the motor can hold, a million
+        newtons only throw the carriage off the screw).
+        """
         defaults = node_defaults(CONFIG, NODE_NAME, PARAMETERS, PlantNodeError)
-        declare_parameters(self, defaults, PARAMETERS, Spec(f"see config/{CONFIG}.yaml"))
+        fallback = Spec(f"see config/{CONFIG}.yaml")
+        declare_parameters(self, {name: defaults[name] for name in PARAMETER_NAMES},
+                           PARAMETERS, fallback)
+        try:
+            params = PlantParams.from_dict({name: self.get_parameter(name).value
+                                            for name in PARAMETER_NAMES})
+        except PlantParamError as exc:
+            raise PlantNodeError(str(exc)) from None
+        force = LOAD_FORCE_FACTOR * params.max_load_force
+        specs = {**PARAMETERS, "disturbance.step_force": dataclasses.replace(
+            PARAMETERS["disturbance.step_force"], low=-force, high=force)}
+        declare_parameters(self, {name: value for name, value in defaults.items()
+                                  if name not in PARAMETER_NAMES}, specs, fallback)
+        return params
 
     @staticmethod
     def _check(name: str, value) -> str:

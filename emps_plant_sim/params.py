@@ -166,6 +166,23 @@ class PlantParams:
         """Motor torque at full amplifier range (N m)."""
         return self.amp_gain * self.saturation
 
+    @property
+    def max_load_force(self) -> float:
+        """Load force on the carriage that the full motor torque just holds (N): torque / i."""
+        return self.max_motor_torque / self.gear_ratio
+
+    @property
+    def max_acceleration(self) -> float:
+        """Carriage acceleration the drive reaches (m/s^2).
+
+        Full motor torque less the larger break-away torque, over the whole inertia at the
+        motor, times i: the most a reference may ask of it.
+        """
+        levels = self.friction_levels()
+        friction = max(levels["breakaway_pos"], levels["breakaway_neg"])
+        inertia = self.motor_inertia + self.load_inertia
+        return (self.max_motor_torque - friction) / inertia * self.gear_ratio
+
     def friction_levels(self) -> dict:
         """Effective friction levels with the friction wheel applied (N m, N m s/rad)."""
         wheel = self.wheel_engaged

@@ -873,6 +873,78 @@ def test_lost_measurements_through_ros_equal_the_offline_run(nodes, ros_node, sp
 
 # -- ROS: parameters, services, shutdown -------------------------------------------------------
 
+def test_plausible_limits_follow_from_the_plant():
+    """Issue #12.7: the load force the motor holds and the acceleration the drive reaches.
+
+    The defaults against config/reference.yaml's sizing (1.23 m/s^2, from rounded figures),
+    and both move with the drive's parameters.
+    """
+    from emps_plant_sim.params import load_plant_params
+
+    p = load_plant_params()
+    assert p.max_load_force == pytest.approx(0.1575 / (0.004 / (2 * math.pi)))   # 247 N
+    assert p.max_acceleration == pytest.approx(1.23, abs=0.02)
+    assert p.replace(**{"amplifier.gain": 2 * p.amp_gain}).max_load_force \
+        == pytest.approx(2 * p.max_load_force)
+    heavier = p.replace(**{"carriage.mass": 50.0})
+    assert heavier.max_acceleration < 0.8 * p.max_acceleration     # m i^2 adds 2e-5 kg m^2
+    wheel = p.replace(**{"friction_wheel.engaged": True})      # more break-away torque
+    assert wheel.max_acceleration < p.max_acceleration
+
+
+@pytest.mark.ros
+def test_parameter_ranges_are_derived_from_the_plant(nodes, ros_node, spin_until):
+    """Issue #12.7 through ROS: declared ranges from the drive, absurd values refused.
+
+    ``disturbance.step_force`` within 4x the load force the motor holds, ``peak_acceleration``
+    within what the drive reaches, the initial break-away torques within the motor's torque;
+    at start-up too (the node does not start, and says why).
+    """
+    from rcl_interfaces.srv import DescribeParameters
+
+    from emps_plant_sim.params import load_plant_params
+
+    plant = load_plant_params()
+    force, accel, torque = (4 * plant.max_load_force, plant.max_acceleration,
+                            plant.max_motor_torque)
+    procs = {name: nodes.start(name, launching.ros_args(params=params), name=name)
+             for name, params in (("controller", {}), ("reference_generator", {}),
+                                  ("plant_sim", {"autostart": False}))}
+    for proc in procs.values():
+        assert proc.wait_for_log(r"\]: ready", READY), proc.log_text()
+    cases = {   # parameter: (range it must declare, refused, accepted)
+        "plant_sim": {"disturbance.step_force": ((-force, force), (1e6, -1.01 * force),
+                                                 (0.99 * force, -1.6 * plant.max_load_force))},
+        "reference_generator": {"peak_acceleration": ((0.0, accel), (1000.0, 1.01 * accel),
+                                                      (0.99 * accel,))},
+        "controller": {"friction_model.ms_pos_init": ((0.0, torque), (10.0, 1.01 * torque),
+                                                      (0.99 * torque,)),
+                       "friction_model.ms_neg_init": ((-torque, 0.0), (-10.0,),
+                                                      (-0.99 * torque,))},
+    }
+    for name, parameters in cases.items():
+        client = _client(ros_node, f"/{name}")
+        describe = ros_node.create_client(DescribeParameters, f"/{name}/describe_parameters")
+        response = _call(spin_until, ros_node, describe,
+                         DescribeParameters.Request(names=list(parameters)))
+        for descriptor, (parameter, (declared, refused, accepted)) in zip(
+                response.descriptors, parameters.items()):
+            span = descriptor.floating_point_range[0]
+            assert (span.from_value, span.to_value) == pytest.approx(declared), parameter
+            for value in refused:
+                result = _set(spin_until, ros_node, client, parameter, value)
+                assert not result.successful and result.reason, (parameter, value)
+            for value in accepted:
+                assert _set(spin_until, ros_node, client, parameter, value).successful, \
+                    (parameter, value)
+    # At start-up: a clear error, exit code 1.
+    for name, params in (("plant_sim", {"disturbance.step_force": 1e6}),
+                         ("reference_generator", {"peak_acceleration": 1000.0}),
+                         ("controller", {"friction_model.ms_pos_init": 10.0})):
+        proc = nodes.start(name, launching.ros_args(params=params), name=f"{name}_absurd")
+        assert proc.wait(60.0) == 1, proc.log_text()
+        assert "cannot start" in proc.log_text(), proc.log_text()
+
 @pytest.mark.ros
 def test_bad_parameters_and_senseless_service_calls_are_refused(nodes, ros_node, spin_until):
     """Out-of-range and wrong-type values are refused with a reason, the old value stays."""

@@ -54,6 +54,7 @@ their initial values, adaptation filter cleared).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -141,11 +142,13 @@ PARAMETERS = {
     "lqe.disturbance_noise": _lqe("rate of change of the friction disturbance (N m/s)"),
     "lqe.tacho_noise": _lqe("tacho ripple and noise (rad/s)"),
     "lqe.encoder_noise": _lqe("encoder quantisation (m)"),
-    "friction_model.ms_pos_init": Spec("Initial break-away torque M_S+, >= 0; applies at the "
-                                       "next ~/reset_friction_model (N m)", 0.0, 10.0,
+    "friction_model.ms_pos_init": Spec("Initial break-away torque M_S+, >= 0, at most the "
+                                       "design model's motor torque; applies at the next "
+                                       "~/reset_friction_model (N m)", 0.0, 10.0,
                                        read_only=False),
-    "friction_model.ms_neg_init": Spec("Initial break-away torque M_S-, <= 0; applies at the "
-                                       "next ~/reset_friction_model (N m)", -10.0, 0.0,
+    "friction_model.ms_neg_init": Spec("Initial break-away torque M_S-, <= 0, at least minus "
+                                       "the design model's motor torque; applies at the next "
+                                       "~/reset_friction_model (N m)", -10.0, 0.0,
                                        read_only=False),
     "friction_model.deadband_counts": Spec("|position error| of at most this many encoder "
                                            "counts gives M_frs = 0 at standstill (counts)",
@@ -177,6 +180,7 @@ PARAMETERS = {
     "resync.keep_adapted": Spec("Keep the adapted M_S+- when the plant resets or restarts "
                                 "(bool)", read_only=False),
 }
+BREAKAWAY = ("friction_model.ms_pos_init", "friction_model.ms_neg_init")
 # The node's own parameters (input checks, resync), not the controller design's.
 NODE_PARAMETERS = tuple(name for name in PARAMETERS if name.startswith(("limits.", "resync.")))
 
@@ -203,11 +207,10 @@ class ControllerNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__(NODE_NAME, **kwargs)
-        self._declare_parameters()
+        model = self._declare_parameters()
         self._flat = {name: self.get_parameter(name).value for name in self._names}
         model_file = self._flat.get("design_model_file") or None
         try:
-            model = load_plant_params([model_file] if model_file else [])
             self._setup = Setup(plant=model, model=model, controller=self._flat, reference={})
             self.controller = self._setup.build_controller()
         except (PlantParamError, DesignError, FrictionModelError, ValueError, OSError) as exc:
@@ -253,11 +256,30 @@ class ControllerNode(Node):
 
     # -- parameters -------------------------------------------------------------------------
 
-    def _declare_parameters(self) -> None:
+    def _declare_parameters(self):
+        """Declare the parameters and return the design model.
+
+        The initial break-away torques are declared last: their range is the design model's
+        full motor torque (a static friction the motor cannot overcome is no friction model).
+        """
         defaults = node_defaults(CONFIG, NODE_NAME, PARAMETERS, ControllerNodeError)
         self._names = [name for name in defaults if name not in NODE_PARAMETERS]
-        declare_parameters(self, defaults, PARAMETERS, Spec(f"see config/{CONFIG}.yaml"))
+        fallback = Spec(f"see config/{CONFIG}.yaml")
+        declare_parameters(self, {k: v for k, v in defaults.items() if k not in BREAKAWAY},
+                           PARAMETERS, fallback)
+        model_file = self.get_parameter("design_model_file").value or None
+        try:
+            model = load_plant_params([model_file] if model_file else [])
+        except (PlantParamError, ValueError, OSError) as exc:
+            raise ControllerNodeError(str(exc)) from None
+        torque = model.max_motor_torque
+        specs = {"friction_model.ms_pos_init": dataclasses.replace(
+                     PARAMETERS["friction_model.ms_pos_init"], high=torque),
+                 "friction_model.ms_neg_init": dataclasses.replace(
+                     PARAMETERS["friction_model.ms_neg_init"], low=-torque)}
+        declare_parameters(self, {k: defaults[k] for k in BREAKAWAY}, specs, fallback)
         self._limits = {name: self.get_parameter(name).value for name in NODE_PARAMETERS}
+        return model
 
     def _check_limit(self, name: str, value) -> str:
         """Why ``value`` is bad for the node parameter ``name`` ('' if fine)."""

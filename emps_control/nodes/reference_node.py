@@ -37,6 +37,7 @@ next start. ``sample_period`` is read-only.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 
@@ -78,6 +79,7 @@ from emps_control.reference import (
     ReferenceSample,
     build_profile,
 )
+from emps_plant_sim.params import PlantParamError, load_plant_params
 
 NODE_NAME = "reference_generator"
 CONFIG = "reference"
@@ -95,7 +97,8 @@ PARAMETERS = {
     "distance": _spec("Travel; for reversal the forward travel up to the velocity sign change "
                       "(m)", 0.0, 10.0),
     "peak_velocity": _spec("Cruise speed of the carriage (m/s)", 0.0, 10.0),
-    "peak_acceleration": _spec("Acceleration plateau (m/s^2)", 0.0, 1000.0),
+    "peak_acceleration": _spec("Acceleration plateau, at most what the drive of "
+                               "config/plant.yaml reaches (m/s^2)", 0.0, 1000.0),
     "jerk": _spec("Jerk bound (m/s^3)", 0.0, 1.0e6),
     "dwell_before": _spec("Rest before the motion (s)", 0.0, 3600.0),
     "dwell_after": _spec("Rest after the motion (s)", 0.0, 3600.0),
@@ -159,9 +162,20 @@ class ReferenceNode(Node):
     # -- parameters -------------------------------------------------------------------------
 
     def _declare_parameters(self) -> None:
+        """Declare the parameters; ``peak_acceleration`` up to what the drive can reach.
+
+        The drive is config/plant.yaml's (:attr:`PlantParams.max_acceleration`): full motor
+        torque less the larger break-away torque, over the inertia at the motor.
+        """
         defaults = node_defaults(CONFIG, NODE_NAME, PARAMETERS, ReferenceNodeError)
         self._names = [name for name in defaults if name != "autostart"]
-        declare_parameters(self, defaults, PARAMETERS, _spec(f"see config/{CONFIG}.yaml"))
+        try:
+            reachable = load_plant_params().max_acceleration
+        except (PlantParamError, ValueError, OSError) as exc:
+            raise ReferenceNodeError(f"the drive's parameters: {exc}") from None
+        specs = {**PARAMETERS, "peak_acceleration": dataclasses.replace(
+            PARAMETERS["peak_acceleration"], high=reachable)}
+        declare_parameters(self, defaults, specs, _spec(f"see config/{CONFIG}.yaml"))
 
     def _on_set_parameters(self, parameters) -> SetParametersResult:
         flat = dict(self._flat)
