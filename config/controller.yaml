@@ -41,5 +41,7 @@ controller:
                                     # (5x the profiles' 200 m/s^3)
       max_prediction_samples: 20    # missing/invalid samples bridged by prediction-only
                                     # observer steps; more in a row give 0 V until resync
+    autoactivate: true              # configure and activate at start (lifecycle node); false:
+                                    # unconfigured until `ros2 lifecycle set`
     resync:
       keep_adapted: true            # keep the adapted M_S+- over a plant reset or restart

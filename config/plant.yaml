@@ -51,7 +51,9 @@ plant_sim:
     command_timeout: 0.005        # s without a valid command, then the watchdog commands 0 V
                                   # (zero torque): wall time in realtime, missed samples' sim
                                   # time in lockstep
-    autostart: true               # start stepping once a controller is connected; false: ~/start
+    autoactivate: true            # configure and activate at start (lifecycle node); false:
+                                  # unconfigured until `ros2 lifecycle set`
+    autostart: true               # when active, start stepping once a controller is connected; false: ~/start
     publish_clock: true           # publish the sim time on /clock (remap /clock per drive)
     disturbance:                  # load force on the carriage, for the disturbance-step test
       step_force: 0.0             # N, F_l from step_time on; > 0 pushes towards negative x

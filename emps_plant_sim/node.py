@@ -43,10 +43,14 @@ does not publish that fraction of the measurements (never sample 0); the plant s
 the held command (lockstep does not wait for an answer to a sample it never sent), counted in
 ``dropped_measurements``; ``scenario.measurement_drops`` gives the same pattern offline.
 
-The plant advances only when started: with ``autostart`` (default true) as soon as the loop is
-closed (a ``command`` publisher and a ``measurement`` subscriber are matched; in ``realtime``
-at once), else on ``~/start``. ``~/reset`` puts the plant back to rest at sample 0 (``/clock``
-restarts at 0, the counters too) and announces the new run: ``plant_state`` carries ``run``,
+A lifecycle node (:class:`~emps_control.nodes.common.ManagedNode`): configure builds the
+simulator at rest and the endpoints, activate lets it step, deactivate stops stepping and holds
+0 V (zero torque), cleanup destroys the endpoints; ``autoactivate`` (default true) does
+configure and activate at start. Active, the plant advances only when started: with
+``autostart`` (default true) as soon as the loop is closed (a ``command`` publisher and a
+``measurement`` subscriber are matched; in ``realtime`` at once), else on ``~/start``.
+``~/reset`` puts the plant back to rest at sample 0 (``/clock`` restarts at 0, the counters
+too) and announces the new run: ``plant_state`` carries ``run``,
 an id new at every start and reset, published before the run's first sample; downstream
 nodes take the measurement stamp going back as a reset only with a new ``run``.
 
@@ -93,18 +97,19 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
-from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
 from emps_control.nodes.common import (
+    AUTOACTIVATE,
     LOOP_QOS,
     LOOP_READ_QOS,
     PARAMETER_ERRORS,
     SERVICE_QOS,
     STATE_QOS,
+    ManagedNode,
     Spec,
     declare_parameters,
     listened,
@@ -203,6 +208,7 @@ PARAMETERS.update({
                        "(-)", 0, 2**31 - 1),
     "autostart": Spec("Start stepping once the loop is closed (a controller is connected); "
                       "false: wait for ~/start (bool)"),
+    "autoactivate": AUTOACTIVATE,
     "publish_clock": Spec("Publish the sim time on /clock (bool); remap /clock per drive"),
     "disturbance.step_force": Spec("Load force F_l from step_time on; > 0 pushes the carriage "
                                    "towards negative x; at most LOAD_FORCE_FACTOR times what the "
@@ -271,8 +277,11 @@ class LatencyHistogram:
         return window
 
 
-class PlantSimNode(Node):
-    """Publish the plant's samples and step it with the commands that answer them."""
+class PlantSimNode(ManagedNode):
+    """Publish the plant's samples and step it with the commands that answer them (active)."""
+
+    configure_errors = (PlantParamError, ValueError)
+    startup_error = PlantNodeError
 
     def __init__(self, **kwargs):
         super().__init__(NODE_NAME, **kwargs)
@@ -296,11 +305,24 @@ class PlantSimNode(Node):
         self.command_timeout = float(get("command_timeout").value)
         self.drop_fraction = float(get("fault.drop_measurement_fraction").value)
         self.fault_seed = int(get("fault.seed").value)
+        self.sim = None
+        self.running = False
+        self._active = False
+        self._watchdog = None
+        self._ticker = None
+        self._autostart_timer = None
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.autoactivate()
+
+    # -- lifecycle --------------------------------------------------------------------------
+
+    def configure(self) -> None:
+        """Build the simulator at rest at sample 0; create the topics, services, state timer."""
         self.sim = PlantSimulator(self.params)
         self.running = False
         self._reset_counters()
-        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
-
+        get = self.get_parameter
         self._pub_measurement = self.create_publisher(JointState, "measurement", LOOP_QOS)
         self._pub_truth = self.create_publisher(JointState, "ground_truth", TRACE_QOS)
         self._pub_state = self.create_publisher(DiagnosticArray, "plant_state", STATE_QOS)
@@ -312,12 +334,13 @@ class PlantSimNode(Node):
                             qos_profile=SERVICE_QOS)
         self.create_service(Trigger, "~/reset", self._on_reset,
                             qos_profile=SERVICE_QOS)
-        self.add_on_set_parameters_callback(self._on_set_parameters)
         self.create_timer(STATE_PERIOD, self._on_state_timer, clock=self._steady)
+        self._publish_state()
 
-        self._watchdog = None
-        self._ticker = None
-        self._autostart_timer = None
+    def activate(self) -> None:
+        """Step: at once (realtime), once the loop is closed (lockstep), or on ~/start."""
+        self._active = True
+        get = self.get_parameter
         if get("autostart").value:
             if self.timing_mode == "realtime":
                 self._start()
@@ -329,6 +352,22 @@ class PlantSimNode(Node):
             f"ready: {self.timing_mode}, Ts = {self.params.sample_period:g} s, "
             f"{'autostart' if get('autostart').value else 'waiting for ~/start'}, "
             f"load force {self.step_force:g} N from t = {self.step_time:g} s")
+
+    def deactivate(self) -> None:
+        """Stop stepping and command zero torque; activate goes on from this sample."""
+        for timer in (self._ticker, self._watchdog, self._autostart_timer):
+            if timer is not None:
+                self.destroy_timer(timer)
+        self._ticker = self._watchdog = self._autostart_timer = None
+        self._active = self.running = False
+        self._closed = self._armed = False
+        self.u_held = 0.0
+        self.watchdog = "inactive, u_servo = 0 V"
+        self._publish_state()
+
+    def cleanup(self) -> None:
+        """Drop the simulator (configure starts at rest again)."""
+        self.sim = None
 
     # -- parameters -------------------------------------------------------------------------
 
@@ -487,6 +526,8 @@ class PlantSimNode(Node):
                 return
 
     def _try_autostart(self) -> None:
+        if not self._active:          # an event queued before deactivate
+            return
         if self.running:
             self._autostart_timer.cancel()
             return
@@ -579,6 +620,8 @@ class PlantSimNode(Node):
 
     @quiet_on_shutdown
     def _on_command(self, msg: JointState) -> None:
+        if self.sim is None:          # queued before cleanup or shutdown
+            return
         ns = ns_of(msg.header.stamp)
         u = self._command_value(msg)
         if u is None:
@@ -646,6 +689,8 @@ class PlantSimNode(Node):
 
     @quiet_on_shutdown
     def _on_tick(self) -> None:
+        if not self.running:          # queued before deactivate
+            return
         if not self._answered:
             self.deadline_misses += 1
             if not self._tripped:
@@ -658,6 +703,10 @@ class PlantSimNode(Node):
     # -- services ---------------------------------------------------------------------------
 
     def _on_start(self, request: Trigger.Request, response: Trigger.Response):
+        if not self._active:
+            response.success = False
+            response.message = "not active: `ros2 lifecycle set plant_sim activate` first"
+            return response
         if self.running:
             response.success = False
             response.message = (f"already running ({self.timing_mode}) at sample "
@@ -671,6 +720,10 @@ class PlantSimNode(Node):
         return response
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response):
+        if self.sim is None:
+            response.success = False
+            response.message = "unconfigured: `ros2 lifecycle set plant_sim configure` first"
+            return response
         before = (f"sample {self.sim.samples}, t = {self.sim.time:.6f} s, "
                   f"{self.lockstep_misses} lockstep miss(es), {self.deadline_misses} deadline "
                   f"miss(es), {self.late_commands} late command(s)")
@@ -693,6 +746,8 @@ class PlantSimNode(Node):
 
     @quiet_on_shutdown
     def _on_state_timer(self) -> None:
+        if self.sim is None:
+            return
         now, samples = time.monotonic(), self.sim.samples
         mark_time, mark_samples = self._rate_mark
         if self.running and now > mark_time and samples >= mark_samples:

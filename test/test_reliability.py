@@ -431,6 +431,9 @@ def test_stale_empty_spoofed_and_replayed_messages_never_move_a_drive_at_rest(no
     assert spin_until(ros_node, lambda: last_truth()[0] > k_done + 300, 30.0), nodes.logs()
     k0, x0 = last_truth()
     assert abs(x0 - 0.02) < 5e-6, x0                        # at rest at 20 mm
+    assert spin_until(ros_node, lambda: "resets" in state["controller"]
+                      and "rejected_stamps" in state["profile"]
+                      and "lockstep_misses" in state["plant"], 10.0), state
     before = dict(state["controller"]), dict(state["profile"]), dict(state["plant"])
     assert before[0]["resets"] == "0" and before[1]["state"] == "done", before
     replay = measured[len(measured) // 4]                   # a sample of the motion
@@ -521,6 +524,117 @@ def test_services_answer_300_requests_in_flight(nodes, ros_node, spin_until):
     starts = answered[150:]
     assert sum(r.success for r in starts) == 1          # one starts it, 149 are refused ...
     assert all("already running" in r.message for r in starts if not r.success)   # ... visibly
+
+
+@pytest.mark.ros
+def test_managed_nodes_step_and_command_only_while_active(nodes, ros_node, spin_until):
+    """Issue #13.4: plant_sim and controller as lifecycle nodes, driven by service calls.
+
+    Unconfigured: no loop topics. Configured (inactive): the topics, but no step, no command.
+    The plant active, the controller not: the plant offers sample 0 and nobody answers.
+    Both active: the loop runs. Plant deactivated in the motion: no more steps, 0 V held;
+    activated again, the loop goes on. Controller deactivated: no more commands, the plant's
+    watchdog zeroes the torque. Cleanup, then
+    configure and activate again: a new run from sample 0. Shutdown ends the state machine.
+    """
+    from diagnostic_msgs.msg import DiagnosticArray
+    from lifecycle_msgs.msg import Transition
+    from lifecycle_msgs.srv import ChangeState, GetState
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import JointState
+
+    deep = QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE)
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    commands: list = []
+    measurements: list = []
+    plant: dict = {}
+    ros_node.create_subscription(JointState, "command",
+                                 lambda m: commands.append(_ns(m.header.stamp)), deep)
+    ros_node.create_subscription(JointState, "measurement",
+                                 lambda m: measurements.append(_ns(m.header.stamp)), deep)
+    ros_node.create_subscription(DiagnosticArray, "plant_state",
+                                 lambda m: plant.update(_values(m)), latched)
+    procs = {
+        "plant_sim": nodes.start("plant_sim", launching.ros_args(params={
+            "autoactivate": False, "lockstep_timeout": 0.05}), name="plant_sim"),
+        "controller": nodes.start("controller", launching.ros_args(params={
+            "autoactivate": False}), name="controller"),
+        "reference_generator": nodes.start("reference_generator", [],
+                                           name="reference_generator"),
+    }
+    for name in ("plant_sim", "controller"):
+        assert procs[name].wait_for_log("unconfigured: waiting", READY), nodes.logs()
+    change = {name: ros_node.create_client(ChangeState, f"/{name}/change_state")
+              for name in ("plant_sim", "controller")}
+    get = {name: ros_node.create_client(GetState, f"/{name}/get_state") for name in change}
+
+    def state(name: str) -> str:
+        return _call(spin_until, ros_node, get[name], GetState.Request()).current_state.label
+
+    def transition(name: str, transition_id: int) -> None:
+        request = ChangeState.Request(transition=Transition(id=transition_id))
+        assert _call(spin_until, ros_node, change[name], request).success, nodes.logs()
+
+    assert state("plant_sim") == state("controller") == "unconfigured"
+    assert ros_node.count_publishers("measurement") == 0
+    assert ros_node.count_publishers("command") == 0
+    for name in change:
+        transition(name, Transition.TRANSITION_CONFIGURE)
+    assert state("plant_sim") == state("controller") == "inactive"
+    assert spin_until(ros_node, lambda: ros_node.count_publishers("measurement") == 1
+                      and ros_node.count_publishers("command") == 1, 10.0)
+    spin_until(ros_node, lambda: False, 0.5)
+    assert not measurements and not commands
+    # The plant active, the controller inactive: sample 0 offered, never answered.
+    transition("plant_sim", Transition.TRANSITION_ACTIVATE)
+    assert spin_until(ros_node, lambda: len(measurements) >= 3, 10.0), nodes.logs()
+    spin_until(ros_node, lambda: False, 0.5)
+    assert set(measurements) == {0} and not commands
+    # Both active: the loop runs.
+    transition("controller", Transition.TRANSITION_ACTIVATE)
+    assert state("controller") == "active"
+    assert spin_until(ros_node, lambda: len(commands) > 500, 30.0), nodes.logs()
+    # Plant deactivated in the motion: no step, 0 V; activated again: the loop goes on.
+    # (The test reads with a lag: what came after a transition is told by the stamps.)
+    assert spin_until(ros_node, lambda: float(plant.get("u_held", 0.0)) != 0.0, 10.0), plant
+    transition("plant_sim", Transition.TRANSITION_DEACTIVATE)
+    assert state("plant_sim") == "inactive"
+    assert spin_until(ros_node, lambda: plant.get("running") == "false"
+                      and plant["watchdog"].startswith("inactive"), 5.0), plant
+    assert float(plant["u_held"]) == 0.0, plant
+    k_stop = int(plant["samples"])
+    spin_until(ros_node, lambda: False, 1.0)
+    assert max(measurements) == k_stop * TS_NS, (max(measurements), k_stop)
+    assert int(plant["samples"]) == k_stop
+    transition("plant_sim", Transition.TRANSITION_ACTIVATE)
+    assert spin_until(ros_node, lambda: max(commands) > (k_stop + 300) * TS_NS, 30.0), \
+        nodes.logs()
+    # Controller deactivated: no command from then on; the watchdog zeroes the torque.
+    transition("controller", Transition.TRANSITION_DEACTIVATE)
+    assert spin_until(ros_node, lambda: plant.get("watchdog_tripped") == "true"
+                      and float(plant["u_held"]) == 0.0, 10.0), plant
+    k_trip = int(plant["samples"])
+    spin_until(ros_node, lambda: False, 1.0)
+    assert max(commands) < (k_trip - 4) * TS_NS, (max(commands), k_trip)   # 5 missed
+    transition("plant_sim", Transition.TRANSITION_DEACTIVATE)
+    # Cleanup: the endpoints go; configure and activate again: a new run from sample 0.
+    transition("plant_sim", Transition.TRANSITION_CLEANUP)
+    assert state("plant_sim") == "unconfigured"
+    assert spin_until(ros_node, lambda: ros_node.count_publishers("measurement") == 0, 10.0)
+    run = plant["run"]
+    measurements.clear()
+    commands.clear()
+    for name in ("plant_sim", "controller"):
+        transition(name, Transition.TRANSITION_CONFIGURE if name == "plant_sim"
+                   else Transition.TRANSITION_ACTIVATE)
+    transition("plant_sim", Transition.TRANSITION_ACTIVATE)
+    assert spin_until(ros_node, lambda: len(commands) > 300, 30.0), nodes.logs()
+    assert measurements[0] == 0 and plant["run"] != run
+    for name in change:
+        transition(name, Transition.TRANSITION_ACTIVE_SHUTDOWN)
+        assert state(name) == "finalized"
+    assert all(p.running for p in procs.values()), nodes.logs()
 
 # -- ROS: the plant ---------------------------------------------------------------------------
 

@@ -46,6 +46,12 @@ with the held command), more than ``limits.max_prediction_samples`` in a row giv
 valid measurement returns, which re-initialises the observer from it (``Controller.resync``),
 as does joining a running plant. ``limits.*`` and ``resync.keep_adapted`` are node parameters.
 
+A lifecycle node (:class:`~emps_control.nodes.common.ManagedNode`): configure designs the
+controller and creates the endpoints, only an active controller steps and commands (it joins
+the loop afresh at activation, resync from the first measurement), deactivate makes it command
+nothing (the plant's watchdog then commands 0 V); ``autoactivate`` (default true) configures
+and activates at start.
+
 Services: ``~/set_enable`` and ``~/set_adapt`` (std_srvs/SetBool, the message says what changed,
 e.g. ``adapt: false -> true``; ``set_adapt true`` while enable is false is refused),
 ``~/reset_friction_model`` (std_srvs/Trigger: ``M_S+-`` back to
@@ -59,7 +65,6 @@ import math
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool, Trigger
@@ -70,11 +75,13 @@ from emps_control.controller import ControllerOutput
 from emps_control.design import DesignError, DesignSettings, design
 from emps_control.friction_model import FrictionModelError, FrictionModelParams
 from emps_control.nodes.common import (
+    AUTOACTIVATE,
     LOOP_QOS,
     LOOP_READ_QOS,
     PARAMETER_ERRORS,
     SERVICE_QOS,
     STATE_QOS,
+    ManagedNode,
     Spec,
     declare_parameters,
     listened,
@@ -177,6 +184,7 @@ PARAMETERS = {
         "Consecutive samples without a valid measurement that are bridged by prediction-only "
         "observer steps; after that the command is 0 V until a valid measurement returns "
         "(samples)", 0, 100000, read_only=False),
+    "autoactivate": AUTOACTIVATE,
     "resync.keep_adapted": Spec("Keep the adapted M_S+- when the plant resets or restarts "
                                 "(bool)", read_only=False),
 }
@@ -202,26 +210,30 @@ def _value(values, names, name: str, default_index: int) -> float | None:
     return None
 
 
-class ControllerNode(Node):
-    """Step the controller once per paired measurement and reference."""
+class ControllerNode(ManagedNode):
+    """Step the controller once per paired measurement and reference (while active)."""
+
+    configure_errors = (PlantParamError, DesignError, FrictionModelError, ValueError, OSError)
+    startup_error = ControllerNodeError
 
     def __init__(self, **kwargs):
         super().__init__(NODE_NAME, **kwargs)
-        model = self._declare_parameters()
+        self.model = self._declare_parameters()
         self._flat = {name: self.get_parameter(name).value for name in self._names}
-        model_file = self._flat.get("design_model_file") or None
-        try:
-            self._setup = Setup(plant=model, model=model, controller=self._flat, reference={})
-            self.controller = self._setup.build_controller()
-        except (PlantParamError, DesignError, FrictionModelError, ValueError, OSError) as exc:
-            raise ControllerNodeError(str(exc)) from None
+        self.controller = None
+        self.friction_model = None
+        self._active = False
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.autoactivate()
+
+    # -- lifecycle --------------------------------------------------------------------------
+
+    def configure(self) -> None:
+        """Design the controller from the parameters; create the topics and services."""
+        self._setup = Setup(plant=self.model, model=self.model, controller=self._flat,
+                            reference={})
+        self.controller = self._setup.build_controller()
         self.friction_model = self.controller.friction_model
-        self._meas: dict = {}     # stamp ns -> ((motor velocity, carriage position), stamp)
-        self._refs: dict = {}     # stamp ns -> (ReferenceSample, next point) or None: rejected
-        self._expect = None       # (stamp ns, (p, v, a)): what the last reference used gave
-        self._held_position = 0.0    # position of the last reference used (m)
-        self._last_step_ns: int | None = None
-        self._last_command: JointState | None = None
         self.samples = 0
         self.dropped = 0
         self.resets = 0
@@ -231,10 +243,9 @@ class ControllerNode(Node):
         self.predicted_samples = 0     # answered with a prediction-only step (bad measurement)
         self.missing_samples = 0       # never received (the plant held the last command)
         self.safe_stop_samples = 0     # answered with the safe output 0 V
-        self.safe_stop = False
-        self._bad_run = 0              # consecutive samples without a valid measurement
         self.period_ns = round(self.controller.design.sample_period * 1e9)
         self._supervisor = SampleSupervisor(self.period_ns)
+        self._forget_loop()
 
         self._pub_command = self.create_publisher(JointState, "command", LOOP_QOS)
         self._pub_state = self.create_publisher(DiagnosticArray, "controller_state", TRACE_QOS)
@@ -247,12 +258,39 @@ class ControllerNode(Node):
                             qos_profile=SERVICE_QOS)
         self.create_service(Trigger, "~/reset_friction_model", self._on_reset_friction_model,
                             qos_profile=SERVICE_QOS)
-        self.add_on_set_parameters_callback(self._on_set_parameters)
+
+    def activate(self) -> None:
+        """Command from now on; the first sample is joined as a running plant (resync)."""
+        self._forget_loop()
+        self._active = True
         d = self.controller.design
         self.get_logger().info(
             f"ready: compensation {self.controller.compensation}, Ts = {d.sample_period:g} s, "
             f"disturbance mode {d.disturbance_bandwidth_hz():.3g} Hz, design model "
-            f"{model_file or 'config/plant.yaml'}")
+            f"{self._flat.get('design_model_file') or 'config/plant.yaml'}")
+
+    def deactivate(self) -> None:
+        """Command nothing: the plant's watchdog commands zero torque."""
+        self._active = False
+        self._forget_loop()
+
+    def cleanup(self) -> None:
+        """Drop the design (configure builds it again from the parameters)."""
+        self.controller = self.friction_model = None
+
+    def _forget_loop(self) -> None:
+        """Drop what is pending and the last sample: the next one joins the loop afresh."""
+        run = getattr(self, "_supervisor", None) and self._supervisor.run
+        self._supervisor = SampleSupervisor(self.period_ns)
+        self._supervisor.run = run
+        self._meas: dict = {}     # stamp ns -> ((motor velocity, carriage position), stamp)
+        self._refs: dict = {}     # stamp ns -> (ReferenceSample, next point) or None: rejected
+        self._expect = None       # (stamp ns, (p, v, a)): what the last reference used gave
+        self._held_position = 0.0    # position of the last reference used (m)
+        self._last_step_ns: int | None = None
+        self._last_command: JointState | None = None
+        self.safe_stop = False
+        self._bad_run = 0              # consecutive samples without a valid measurement
 
     # -- parameters -------------------------------------------------------------------------
 
@@ -263,7 +301,8 @@ class ControllerNode(Node):
         full motor torque (a static friction the motor cannot overcome is no friction model).
         """
         defaults = node_defaults(CONFIG, NODE_NAME, PARAMETERS, ControllerNodeError)
-        self._names = [name for name in defaults if name not in NODE_PARAMETERS]
+        self._names = [name for name in defaults
+                       if name not in NODE_PARAMETERS and name != "autoactivate"]
         fallback = Spec(f"see config/{CONFIG}.yaml")
         declare_parameters(self, {k: v for k, v in defaults.items() if k not in BREAKAWAY},
                            PARAMETERS, fallback)
@@ -315,13 +354,17 @@ class ControllerNode(Node):
             if "disturbance_bandwidth_scale" in changed:
                 if not math.isfinite(flat["disturbance_bandwidth_scale"]):
                     raise DesignError("disturbance_bandwidth_scale must be finite")
-                new_design = design(self._setup.model, DesignSettings.from_dict(flat))
+                new_design = design(self.model, DesignSettings.from_dict(flat))
             if any(name.startswith("friction_model.") for name in changed):
                 new_fm = FrictionModelParams.from_dict(flat)
         except (ValueError, ArithmeticError, DesignError, FrictionModelError) as exc:
             return SetParametersResult(successful=False, reason=str(exc))
         except Exception as exc:  # a numerical failure of the redesign must not kill the node
             return SetParametersResult(successful=False, reason=f"{type(exc).__name__}: {exc}")
+        self._flat = flat
+        self._limits = limits
+        if self.controller is None:      # unconfigured: configure designs with these values
+            return SetParametersResult(successful=True)
         fm = self.friction_model
         if "compensation" in changed:
             self.controller.set_compensation(flat["compensation"])
@@ -334,8 +377,6 @@ class ControllerNode(Node):
         if new_fm is not None:
             fm.params = new_fm
             fm.enable, fm.adapt = new_fm.enable, new_fm.adapt
-        self._flat = flat
-        self._limits = limits
         return SetParametersResult(successful=True)
 
     # -- loop -------------------------------------------------------------------------------
@@ -343,6 +384,8 @@ class ControllerNode(Node):
     @quiet_on_shutdown
     def _on_measurement(self, msg: JointState) -> None:
         """Validate stamp and values first; only then reset, step or answer again."""
+        if not self._active:
+            return
         ns = ns_of(msg.header.stamp)
         if ns % self.period_ns:
             self._reject("stamps", f"measurement stamp {ns * 1e-9:.9f} s is not on the sample "
@@ -408,6 +451,8 @@ class ControllerNode(Node):
         than ``FUTURE_WINDOW`` ahead of the last measurement is rejected, so that a flood of
         them cannot push the real ones out.
         """
+        if not self._active:
+            return
         ns = ns_of(msg.header.stamp)
         if self._last_step_ns is not None and ns <= self._last_step_ns:
             if ns < self._last_step_ns:
@@ -610,7 +655,15 @@ class ControllerNode(Node):
 
     # -- services ---------------------------------------------------------------------------
 
+    def _unconfigured(self, response):
+        """Refuse a service call that arrives after cleanup or shutdown."""
+        response.success = False
+        response.message = "unconfigured: `ros2 lifecycle set controller configure` first"
+        return response
+
     def _set_flag(self, name: str, value: bool, response):
+        if self.friction_model is None:
+            return self._unconfigured(response)
         key = f"friction_model.{name}"
         before = bool(getattr(self.friction_model, name))
         if name == "adapt" and value and not self.friction_model.enable:
@@ -635,6 +688,8 @@ class ControllerNode(Node):
 
     def _on_reset_friction_model(self, request: Trigger.Request, response: Trigger.Response):
         fm = self.friction_model
+        if fm is None:
+            return self._unconfigured(response)
         before = (fm.ms_pos, fm.ms_neg)
         fm.reset(keep_adapted=False)
         response.success = True
