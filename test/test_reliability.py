@@ -636,6 +636,60 @@ def test_managed_nodes_step_and_command_only_while_active(nodes, ros_node, spin_
         assert state(name) == "finalized"
     assert all(p.running for p in procs.values()), nodes.logs()
 
+
+@pytest.mark.ros
+@pytest.mark.slow
+@pytest.mark.skipif(not (BIN / "ros2").exists(),
+                    reason="the real ros2 CLI is not installed: ../shared/ros2_tools/install.sh "
+                           ".venv/bin/python")
+def test_managed_nodes_with_the_real_ros2_lifecycle_cli(nodes, ros_node, spin_until):
+    """``ros2 lifecycle nodes/get/set`` (ros2cli jazzy) drive plant_sim and the controller."""
+    import subprocess
+
+    from sensor_msgs.msg import JointState
+
+    commands: list = []
+    ros_node.create_subscription(JointState, "command",
+                                 lambda m: commands.append(_ns(m.header.stamp)), 5000)
+    plant = _plant_state(ros_node)
+    for name, params in (("plant_sim", {"lockstep_timeout": 0.05}), ("controller", {})):
+        proc = nodes.start(name, launching.ros_args(params={"autoactivate": False, **params}),
+                           name=name)
+        assert proc.wait_for_log("unconfigured: waiting", READY), proc.log_text()
+    nodes.start("reference_generator", [], name="reference_generator")
+    env = {**launching.ros_env(), "AMENT_PREFIX_PATH": str(BIN.parent)}
+
+    def ros2(*args: str) -> str:
+        """Run ``ros2 lifecycle ARGS``; again while its fresh participant misses the node."""
+        for _ in range(5):
+            done = subprocess.run([str(BIN / "ros2"), "lifecycle", *args, "--no-daemon",
+                                   "--spin-time", "5"], env=env, capture_output=True,
+                                  text=True, timeout=60)
+            if "Node not found" not in done.stderr:
+                break
+        assert done.returncode == 0, (args, done.stdout, done.stderr)
+        return done.stdout
+
+    listed = []
+    for _ in range(5):      # a fresh CLI participant discovers the graph within its spin time
+        listed = ros2("nodes").split()
+        if len(listed) == 2:
+            break
+    assert listed == ["/controller", "/plant_sim"]
+    assert ros2("get", "/plant_sim").startswith("unconfigured [1]")
+    for name in ("/plant_sim", "/controller"):
+        for transition in ("configure", "activate"):
+            assert "Transitioning successful" in ros2("set", name, transition)
+        assert ros2("get", name).startswith("active [3]")
+    assert spin_until(ros_node, lambda: len(commands) > 300, 30.0), nodes.logs()
+    assert "Transitioning successful" in ros2("set", "/controller", "deactivate")
+    assert ros2("get", "/controller").startswith("inactive [2]")
+    # Nothing commanded after: the plant misses 5 samples, trips and waits (test reads lag).
+    assert spin_until(ros_node, lambda: plant.get("watchdog_tripped") == "true", 20.0), plant
+    k_trip = int(plant["samples"])
+    spin_until(ros_node, lambda: False, 1.0)
+    assert max(commands) < (k_trip - 4) * TS_NS, (max(commands), k_trip)
+
 # -- ROS: the plant ---------------------------------------------------------------------------
 
 def _plant_state(ros_node):
