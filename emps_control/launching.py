@@ -79,18 +79,34 @@ def set_process_domain_id(domain_id: int) -> None:
     _domain_id = int(domain_id)
 
 
+def fastdds_profile() -> pathlib.Path:
+    """Path of the package's Fast DDS profile (``config/fastdds_udp.xml``: UDP only)."""
+    from emps_control.config import config_dir
+
+    return config_dir() / "fastdds_udp.xml"
+
+
 def ros_env(domain_id: int | None = None, base: Mapping[str, str] | None = None) -> dict[str, str]:
     """Return ``os.environ`` (or ``base``) plus the settings for an isolated, local ROS graph.
 
     ``ROS_DOMAIN_ID`` is ``domain_id`` or :func:`process_domain_id`; discovery is limited to
     localhost (``ROS_LOCALHOST_ONLY``, deprecated in Jazzy, is removed so it cannot conflict);
-    the RMW is Fast DDS; Python output is unbuffered so logs are complete when a node is killed.
+    the RMW is Fast DDS with the package's UDP-only profile (:func:`fastdds_profile`) unless
+    ``FASTRTPS_DEFAULT_PROFILES_FILE`` is set already; Python output is unbuffered so logs are
+    complete when a node is killed.
     """
     env = dict(os.environ if base is None else base)
     env["ROS_DOMAIN_ID"] = str(process_domain_id() if domain_id is None else int(domain_id))
-    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     env.pop("ROS_LOCALHOST_ONLY", None)
     env["RMW_IMPLEMENTATION"] = "rmw_fastrtps_cpp"
+    # UDP over loopback, no shared memory: a killed peer cannot freeze a writer (the file says
+    # why); a profile file of the caller's own stays. For the LOCALHOST range rmw_fastrtps
+    # replaces a profile's transports by its own (shared memory and UDP), so with ours the
+    # range is SYSTEM_DEFAULT and the profile keeps discovery and data on 127.0.0.1.
+    profile = str(fastdds_profile())
+    env.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", profile)
+    ours = env["FASTRTPS_DEFAULT_PROFILES_FILE"] == profile
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "SYSTEM_DEFAULT" if ours else "LOCALHOST"
     env["PYTHONUNBUFFERED"] = "1"
     env.setdefault("RCUTILS_COLORIZED_OUTPUT", "0")
     return env

@@ -35,6 +35,11 @@ wall time without a valid command the plant commands 0 V (zero motor torque), co
 answers a sample at most ``command_timeout`` old is accepted again (a returning controller must
 have re-synchronised to the plant's stamps, stale queued commands are not applied).
 
+Stall guard (realtime): a main loop that has not passed for ``stall_timeout`` (blocked in the
+middleware, say) ends the process with every thread's stack in the log and exit code 1 (no
+plant, no torque; ``faulthandler``'s C timer, which needs neither the GIL nor the main thread);
+``max_tick_gap`` in ``plant_state`` is the longest time between two ticks.
+
 Invalid commands (no joint ``motor``, effort and name of different length, non-finite
 ``u_servo``, ``|u_servo|`` beyond ``amplifier.saturation``) are rejected, counted in
 ``invalid_commands`` and warned about (throttled, the warning says what was wrong); the held
@@ -89,6 +94,7 @@ answers.
 from __future__ import annotations
 
 import dataclasses
+import faulthandler
 import math
 import time
 import uuid
@@ -204,6 +210,9 @@ PARAMETERS.update({
         "Fault injection: fraction of samples whose measurement is not published (seeded; "
         "the plant steps on with the held command, in lockstep without waiting) (-)",
         0.0, MAX_DROP_FRACTION, read_only=False),
+    "stall_timeout": Spec("Realtime: a main loop that has not passed for this long (blocked "
+                          "in the middleware, say) ends the process with its stacks logged "
+                          "and exit code 1; 0 disables (s of wall time)", 0.0, 60.0),
     "fault.seed": Spec("Seed of the lost-measurement pattern, as scenario.measurement_drops "
                        "(-)", 0, 2**31 - 1),
     "autostart": Spec("Start stepping once the loop is closed (a controller is connected); "
@@ -305,6 +314,8 @@ class PlantSimNode(ManagedNode):
         self.command_timeout = float(get("command_timeout").value)
         self.drop_fraction = float(get("fault.drop_measurement_fraction").value)
         self.fault_seed = int(get("fault.seed").value)
+        self.stall_timeout = float(get("stall_timeout").value)
+        self._stall_armed = -math.inf
         self.sim = None
         self.running = False
         self._active = False
@@ -359,6 +370,8 @@ class PlantSimNode(ManagedNode):
             if timer is not None:
                 self.destroy_timer(timer)
         self._ticker = self._watchdog = self._autostart_timer = None
+        faulthandler.cancel_dump_traceback_later()
+        self._stall_armed = -math.inf
         self._active = self.running = False
         self._closed = self._armed = False
         self.u_held = 0.0
@@ -463,6 +476,8 @@ class PlantSimNode(ManagedNode):
         self._answered = False
         self._rate_mark = (time.monotonic(), 0)
         self.rate = 0.0
+        self._last_tick = None     # realtime: monotonic time of the last tick
+        self.max_tick_gap = 0.0    # s, longest time between two ticks: a stalled main loop
 
     @property
     def stamp_ns(self) -> int:
@@ -550,7 +565,25 @@ class PlantSimNode(ManagedNode):
         else:
             self._ticker = self.create_timer(self.params.sample_period, self._on_tick,
                                              clock=self._steady)
+            self._guard_stall()
         self.get_logger().info(f"started at sample {self.sim.samples} ({self.timing_mode})")
+
+    def _guard_stall(self) -> None:
+        """(Re-)arm the stall guard of a realtime plant: see ``stall_timeout``.
+
+        ``faulthandler``'s timer runs in a C thread that needs neither the GIL nor the main
+        thread, so it fires also when the main loop is blocked in the middleware with the
+        GIL held (issue #12: in rcl_publish, ignoring SIGTERM): it writes every thread's
+        stack to the log and ends the process with exit code 1: no plant, no torque, loud.
+        Re-armed every quarter of the timeout (starting its thread costs ~0.1 ms).
+        """
+        timeout = self.stall_timeout
+        if timeout <= 0:
+            return
+        now = time.monotonic()
+        if now - self._stall_armed >= timeout / 4:
+            faulthandler.dump_traceback_later(timeout, exit=True)
+            self._stall_armed = now
 
     def _watchdog_period(self, timeout: float | None = None) -> float:
         """Lockstep timeout, or the shorter re-offer period while the loop is not closed."""
@@ -691,6 +724,10 @@ class PlantSimNode(ManagedNode):
     def _on_tick(self) -> None:
         if not self.running:          # queued before deactivate
             return
+        now = time.monotonic()
+        if self._last_tick is not None:
+            self.max_tick_gap = max(self.max_tick_gap, now - self._last_tick)
+        self._last_tick = now
         if not self._answered:
             self.deadline_misses += 1
             if not self._tripped:
@@ -698,6 +735,7 @@ class PlantSimNode(ManagedNode):
         if self._armed and not self._tripped \
                 and time.monotonic() - self._last_command_wall > self.command_timeout:
             self._trip(f"no valid command for more than {self.command_timeout:g} s")
+        self._guard_stall()
         self._advance()
 
     # -- services ---------------------------------------------------------------------------
@@ -784,6 +822,7 @@ class PlantSimNode(ManagedNode):
                 _kv("u_held", self.u_held),
                 _kv("load_force", self.sim.load_force),
                 _kv("sample_rate_hz", self.rate),
+                _kv("max_tick_gap", self.max_tick_gap),
                 _kv("latency_commands", self.latency.count),
                 _kv("latency_p50", self.latency.quantile(0.5)),
                 _kv("latency_p99", self.latency.quantile(0.99)),

@@ -1214,6 +1214,43 @@ def test_a_node_that_does_not_stop_logs_its_stacks_before_sigkill(nodes):
     assert "most recent call first" in log and "in stuck_in_spin" in log, log
 
 
+STALLING_PLANT = """
+import sys, time
+from emps_control.nodes.common import run_node
+from emps_plant_sim.node import PlantNodeError, PlantSimNode
+
+class Stalling(PlantSimNode):
+    def __init__(self):
+        super().__init__()
+        self.create_timer(1.0, self.stall)
+
+    def stall(self):
+        self.get_logger().info("stalling")
+        time.sleep(10.0)      # as a publish blocked in the middleware
+
+sys.exit(run_node(Stalling, "plant_sim", (PlantNodeError,)))
+"""
+
+
+@pytest.mark.ros
+def test_a_stalled_realtime_plant_ends_with_its_stacks(nodes):
+    """Issue #12.5: a main loop stalled for ``stall_timeout`` ends the plant, loudly.
+
+    The stall stands for a publish blocked in the middleware with the GIL held; the guard is
+    faulthandler's C timer, so it fires although no Python code of the process runs.
+    """
+    proc = nodes.start(sys.executable, ["-c", STALLING_PLANT, *launching.ros_args(params={
+        "timing_mode": "realtime", "stall_timeout": 0.2})], name="plant_sim")
+    assert proc.wait_for_log(r"\]: stalling", READY), proc.log_text()
+    stalled = time.monotonic()
+    code = proc.wait(5.0)
+    elapsed = time.monotonic() - stalled
+    log = proc.log_text()
+    print(f"stalled plant ended {elapsed * 1e3:.0f} ms after the stall was seen in its log")
+    assert code == 1, log
+    assert elapsed < 0.2 + 1.0, elapsed       # the guard, not the end of the 10 s stall
+    assert "Timeout (0:00:00.2" in log and "in stall" in log, log
+
 @pytest.mark.ros
 def test_a_node_that_crashes_logs_its_stacks(nodes):
     """A fatal signal (here SIGABRT, as a C++ ``abort()`` in the middleware) logs the stacks."""
