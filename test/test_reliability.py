@@ -1214,6 +1214,36 @@ def test_a_node_that_does_not_stop_logs_its_stacks_before_sigkill(nodes):
     assert "most recent call first" in log and "in stuck_in_spin" in log, log
 
 
+@pytest.mark.ros
+def test_nodes_use_no_shared_memory_transport(nodes, ros_node, spin_until):
+    """Issue #12.5: with ``launching.ros_env`` no node maps a Fast DDS shared-memory segment.
+
+    A peer killed while it held its shared-memory port's mutex froze every writer to it; the
+    package's profile (config/fastdds_udp.xml) leaves UDP on 127.0.0.1 only. Fast DDS's
+    default (here: the profile removed) maps the segments, so the check tells the two apart.
+    """
+    import pathlib
+
+    def segments(proc) -> list:
+        maps = pathlib.Path(f"/proc/{proc.pid}/maps").read_text().splitlines()
+        return sorted({line.split()[-1] for line in maps if "/dev/shm/fastrtps" in line})
+
+    plant = nodes.start("plant_sim", [], name="plant_sim")
+    controller = nodes.start("controller", [], name="controller")
+    generator = nodes.start("reference_generator", [], name="reference_generator")
+    for proc in (plant, controller, generator):
+        assert proc.wait_for_log(r"\]: ready", READY), proc.log_text()
+    assert plant.wait_for_log("started at", 30.0), nodes.logs()      # the loop runs over UDP
+    assert [segments(p) for p in (plant, controller, generator)] == [[], [], []]
+    env = dict(nodes.env)
+    env.pop("FASTRTPS_DEFAULT_PROFILES_FILE")
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    with launching.node_group(env=env, log_dir=pathlib.Path(plant.log_path).parent / "shm") \
+            as group:
+        default = group.start("plant_sim", [], name="plant_shm")
+        assert default.wait_for_log(r"\]: ready", READY), default.log_text()
+        assert segments(default), "Fast DDS's default maps shared memory: the check is void"
+
 STALLING_PLANT = """
 import sys, time
 from emps_control.nodes.common import run_node
