@@ -22,6 +22,9 @@
     <transport_descriptor>
       <transport_id>emps_udpv4</transport_id>
       <type>UDPv4</type>
+      <!-- the initial peer 127.0.0.1 stands for the participants 0..31 of the domain (Fast
+           DDS's default 4 leaves a 6th participant, a second drive, undiscovered) -->
+      <maxInitialPeersRange>32</maxInitialPeersRange>
       <interfaceWhiteList>
         <address>127.0.0.1</address>
       </interfaceWhiteList>

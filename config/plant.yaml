@@ -51,7 +51,7 @@ plant_sim:
     command_timeout: 0.005        # s without a valid command, then the watchdog commands 0 V
                                   # (zero torque): wall time in realtime, missed samples' sim
                                   # time in lockstep
-    stall_timeout: 0.5            # s of wall time, realtime: a main loop stalled this long (e.g.
+    stall_timeout: 5.0            # s of wall time, realtime: a main loop stalled this long (e.g.
                                   # blocked in the middleware) ends the process (exit 1, stacks
                                   # logged): no plant, no torque; 0 disables
     autoactivate: true            # configure and activate at start (lifecycle node); false:
