@@ -427,7 +427,7 @@ def test_stale_empty_spoofed_and_replayed_messages_never_move_a_drive_at_rest(no
 
     assert spin_until(ros_node, lambda: state["profile"].get("state") == "done"
                       and len(truth) > 0, 60.0), (state, nodes.logs())
-    k_done = last_truth()[0]
+    k_done = round(float(state["profile"]["end_time"]) / 1e-3)   # by stamp: the test lags
     assert spin_until(ros_node, lambda: last_truth()[0] > k_done + 300, 30.0), nodes.logs()
     k0, x0 = last_truth()
     assert abs(x0 - 0.02) < 5e-6, x0                        # at rest at 20 mm
