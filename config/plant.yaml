@@ -60,7 +60,12 @@
     command_timeout: 0.005        # s without a valid command, then the watchdog commands 0 V
                                   # (zero torque): wall time in realtime, missed samples' sim
                                   # time in lockstep
-    autostart: true               # start stepping once a controller is connected; false: ~/start
+    stall_timeout: 5.0            # s of wall time, realtime: a main loop stalled this long (e.g.
+                                  # blocked in the middleware) ends the process (exit 1, stacks
+                                  # logged): no plant, no torque; 0 disables
+    autoactivate: true            # configure and activate at start (lifecycle node); false:
+                                  # unconfigured until `ros2 lifecycle set`
+    autostart: true               # when active, start stepping once a controller is connected; false: ~/start
     publish_clock: true           # publish the sim time on /clock (remap /clock per drive)
     disturbance:                  # load force on the carriage, for the disturbance-step test
       step_force: 0.0             # N, F_l from step_time on; > 0 pushes towards negative x

@@ -39,6 +39,11 @@ after a trip only a command that answers a sample at most ``command_timeout`` ol
 again (a returning controller must have re-synchronised to the plant's stamps, stale queued
 commands are not applied).
 
+Stall guard (realtime): a main loop that has not passed for ``stall_timeout`` (blocked in the
+middleware, say) ends the process with every thread's stack in the log and exit code 1 (no
+plant, no torque; ``faulthandler``'s C timer, which needs neither the GIL nor the main thread);
+``max_tick_gap`` in ``plant_state`` is the longest time between two ticks.
+
 Invalid commands (no joint ``motor``, effort and name of different length, non-finite
 ``u_servo``, ``|u_servo|`` beyond ``amplifier.saturation``) are rejected, counted in
 ``invalid_commands`` and warned about (throttled, the warning says what was wrong); the held
@@ -47,10 +52,16 @@ does not publish that fraction of the measurements (never sample 0); the plant s
 the held command (lockstep does not wait for an answer to a sample it never sent), counted in
 ``dropped_measurements``; ``scenario.measurement_drops`` gives the same pattern offline.
 
-The plant advances only when started: with ``autostart`` (default true) as soon as the loop is
-closed (a ``command`` publisher and a ``measurement`` subscriber are matched; in ``realtime``
-at once), else on ``~/start``. ``~/reset`` puts the plant back to rest at sample 0 (``/clock``
-restarts at 0, the counters too); downstream nodes see the measurement stamp go back.
+A lifecycle node (:class:`~emps_control.nodes.common.ManagedNode`): configure builds the
+simulator at rest and the endpoints, activate lets it step, deactivate stops stepping and holds
+0 V (zero torque), cleanup destroys the endpoints; ``autoactivate`` (default true) does
+configure and activate at start. Active, the plant advances only when started: with
+``autostart`` (default true) as soon as the loop is closed (a ``command`` publisher and a
+``measurement`` subscriber are matched; in ``realtime`` at once), else on ``~/start``.
+``~/reset`` puts the plant back to rest at sample 0 (``/clock`` restarts at 0, the counters
+too) and announces the new run: ``plant_state`` carries ``run``,
+an id new at every start and reset, published before the run's first sample; downstream
+nodes take the measurement stamp going back as a reset only with a new ``run``.
 
 Topics (names relative, so ``-r __ns:=/axis1`` runs a second drive; ``/clock`` is absolute and
 is remapped per drive with ``-r /clock:=clock``) and QoS:
@@ -89,25 +100,30 @@ answers.
 
 from __future__ import annotations
 
+import dataclasses
+import faulthandler
 import math
 import time
+import uuid
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
-from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
 from emps_control.nodes.common import (
     ACK_PACE,
+    AUTOACTIVATE,
     LOOP_QOS,
     LOOP_READ_QOS,
     PARAMETER_ERRORS,
+    SERVICE_QOS,
     STATE_QOS,
+    ManagedNode,
     Spec,
     declare_parameters,
     listened,
@@ -137,6 +153,7 @@ LATENCY_BINS = 1000     # ... up to 10 ms; longer latencies share the last bin
 # In lockstep the plant steps on through lost samples within one command callback: at 1.0 it
 # would never return to the executor, and near it the runs of lost samples get long.
 MAX_DROP_FRACTION = 0.9
+LOAD_FORCE_FACTOR = 4.0  # |step_force| <= this x (max motor torque / i): "a few times over"
 SENT_KEPT = 256         # samples whose publication time is kept for the latency of late commands
 NAN = float("nan")
 
@@ -204,13 +221,18 @@ PARAMETERS.update({
         "Fault injection: fraction of samples whose measurement is not published (seeded; "
         "the plant steps on with the held command, in lockstep without waiting) (-)",
         0.0, MAX_DROP_FRACTION, read_only=False),
+    "stall_timeout": Spec("Realtime: a main loop that has not passed for this long (blocked "
+                          "in the middleware, say) ends the process with its stacks logged "
+                          "and exit code 1; 0 disables (s of wall time)", 0.0, 60.0),
     "fault.seed": Spec("Seed of the lost-measurement pattern, as scenario.measurement_drops "
                        "(-)", 0, 2**31 - 1),
     "autostart": Spec("Start stepping once the loop is closed (a controller is connected); "
                       "false: wait for ~/start (bool)"),
+    "autoactivate": AUTOACTIVATE,
     "publish_clock": Spec("Publish the sim time on /clock (bool); remap /clock per drive"),
     "disturbance.step_force": Spec("Load force F_l from step_time on; > 0 pushes the carriage "
-                                   "towards negative x (N)", -_BIG, _BIG, read_only=False),
+                                   "towards negative x; at most LOAD_FORCE_FACTOR times what the "
+                                   "full motor torque holds (N)", -_BIG, _BIG, read_only=False),
     "disturbance.step_time": Spec("Sim time at which the load force steps to step_force (s)",
                                   0.0, _BIG, read_only=False),
 })
@@ -275,18 +297,16 @@ class LatencyHistogram:
         return window
 
 
-class PlantSimNode(Node):
-    """Publish the plant's samples and step it with the commands that answer them."""
+class PlantSimNode(ManagedNode):
+    """Publish the plant's samples and step it with the commands that answer them (active)."""
+
+    configure_errors = (PlantParamError, ValueError)
+    startup_error = PlantNodeError
 
     def __init__(self, **kwargs):
         super().__init__(NODE_NAME, **kwargs)
-        self._declare_parameters()
+        self.params = self._declare_parameters()
         get = self.get_parameter
-        flat = {name: get(name).value for name in PARAMETER_NAMES}
-        try:
-            self.params = PlantParams.from_dict(flat)
-        except PlantParamError as exc:
-            raise PlantNodeError(str(exc)) from None
         self.timing_mode = get("timing_mode").value
         if self.timing_mode not in TIMING_MODES:
             raise PlantNodeError(f"timing_mode '{self.timing_mode}': choose one of "
@@ -312,11 +332,26 @@ class PlantSimNode(Node):
         self.command_timeout = float(get("command_timeout").value)
         self.drop_fraction = float(get("fault.drop_measurement_fraction").value)
         self.fault_seed = int(get("fault.seed").value)
+        self.stall_timeout = float(get("stall_timeout").value)
+        self._stall_armed = -math.inf
+        self.sim = None
+        self.running = False
+        self._active = False
+        self._watchdog = None
+        self._ticker = None
+        self._autostart_timer = None
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.autoactivate()
+
+    # -- lifecycle --------------------------------------------------------------------------
+
+    def configure(self) -> None:
+        """Build the simulator at rest at sample 0; create the topics, services, state timer."""
         self.sim = PlantSimulator(self.params)
         self.running = False
         self._reset_counters()
-        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
-
+        get = self.get_parameter
         self._pub_measurement = self.create_publisher(JointState, "measurement", LOOP_QOS)
         self._pub_truth = self.create_publisher(JointState, "ground_truth", TRACE_QOS)
         self._pub_state = self.create_publisher(DiagnosticArray, "plant_state", STATE_QOS)
@@ -324,14 +359,17 @@ class PlantSimNode(Node):
                            if get("publish_clock").value else None)
         self._sub_command = self.create_subscription(JointState, "command", self._on_command,
                                                      LOOP_READ_QOS)
-        self.create_service(Trigger, "~/start", self._on_start)
-        self.create_service(Trigger, "~/reset", self._on_reset)
-        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.create_service(Trigger, "~/start", self._on_start,
+                            qos_profile=SERVICE_QOS)
+        self.create_service(Trigger, "~/reset", self._on_reset,
+                            qos_profile=SERVICE_QOS)
         self.create_timer(STATE_PERIOD, self._on_state_timer, clock=self._steady)
+        self._publish_state()
 
-        self._watchdog = None
-        self._ticker = None
-        self._autostart_timer = None
+    def activate(self) -> None:
+        """Step: at once (realtime), once the loop is closed (lockstep), or on ~/start."""
+        self._active = True
+        get = self.get_parameter
         if get("autostart").value:
             if self.timing_mode == "realtime":
                 self._start()
@@ -344,11 +382,48 @@ class PlantSimNode(Node):
             f"{'autostart' if get('autostart').value else 'waiting for ~/start'}, "
             f"load force {self.step_force:g} N from t = {self.step_time:g} s")
 
+    def deactivate(self) -> None:
+        """Stop stepping and command zero torque; activate goes on from this sample."""
+        for timer in (self._ticker, self._watchdog, self._autostart_timer):
+            if timer is not None:
+                self.destroy_timer(timer)
+        self._ticker = self._watchdog = self._autostart_timer = None
+        faulthandler.cancel_dump_traceback_later()
+        self._stall_armed = -math.inf
+        self._active = self.running = False
+        self._closed = self._armed = False
+        self.u_held = 0.0
+        self.watchdog = "inactive, u_servo = 0 V"
+        self._publish_state()
+
+    def cleanup(self) -> None:
+        """Drop the simulator (configure starts at rest again)."""
+        self.sim = None
+
     # -- parameters -------------------------------------------------------------------------
 
-    def _declare_parameters(self) -> None:
+    def _declare_parameters(self) -> PlantParams:
+        """Declare the drive's parameters, then the node's, whose ranges follow from the drive.
+
+        ``disturbance.step_force``: up to ``LOAD_FORCE_FACTOR`` times the load force the full
+        motor torque holds (the saturation tests need more than the motor can hold, a million
+        newtons only throw the carriage off the screw).
+        """
         defaults = node_defaults(CONFIG, NODE_NAME, PARAMETERS, PlantNodeError)
-        declare_parameters(self, defaults, PARAMETERS, Spec(f"see config/{CONFIG}.yaml"))
+        fallback = Spec(f"see config/{CONFIG}.yaml")
+        declare_parameters(self, {name: defaults[name] for name in PARAMETER_NAMES},
+                           PARAMETERS, fallback)
+        try:
+            params = PlantParams.from_dict({name: self.get_parameter(name).value
+                                            for name in PARAMETER_NAMES})
+        except PlantParamError as exc:
+            raise PlantNodeError(str(exc)) from None
+        force = LOAD_FORCE_FACTOR * params.max_load_force
+        specs = {**PARAMETERS, "disturbance.step_force": dataclasses.replace(
+            PARAMETERS["disturbance.step_force"], low=-force, high=force)}
+        declare_parameters(self, {name: value for name, value in defaults.items()
+                                  if name not in PARAMETER_NAMES}, specs, fallback)
+        return params
 
     @staticmethod
     def _check(name: str, value) -> str:
@@ -395,6 +470,7 @@ class PlantSimNode(Node):
         return self.step_force if t >= self.step_time - STEP_TIME_TOLERANCE else 0.0
 
     def _reset_counters(self) -> None:
+        self.run_id = uuid.uuid4().hex     # announced in plant_state: a new run begins
         self._sent: dict[int, int] = {}    # sample stamp ns -> monotonic ns of its measurement
         self.latency = LatencyHistogram()
         self.lockstep_misses = 0
@@ -418,6 +494,8 @@ class PlantSimNode(Node):
         self._answered = False
         self._rate_mark = (time.monotonic(), 0)
         self.rate = 0.0
+        self._last_tick = None     # realtime: monotonic time of the last tick
+        self.max_tick_gap = 0.0    # s, longest time between two ticks: a stalled main loop
 
     @property
     def stamp_ns(self) -> int:
@@ -481,6 +559,8 @@ class PlantSimNode(Node):
                 return
 
     def _try_autostart(self) -> None:
+        if not self._active:          # an event queued before deactivate
+            return
         if self.running:
             self._autostart_timer.cancel()
             return
@@ -496,14 +576,32 @@ class PlantSimNode(Node):
         self.watchdog = "ok"
         self._rate_mark = (time.monotonic(), self.sim.samples)
         self._last_command_wall = time.monotonic()
+        self._publish_state()        # the run id before the run's first sample
         self._publish_sample(reoffer=True)
         if self.timing_mode == "lockstep":
             self._arm_watchdog(self._watchdog_period())
         else:
             self._ticker = self.create_timer(self.params.sample_period, self._on_tick,
                                              clock=self._steady)
+            self._guard_stall()
         self.get_logger().info(f"started at sample {self.sim.samples} ({self.timing_mode})")
-        self._publish_state()
+
+    def _guard_stall(self) -> None:
+        """(Re-)arm the stall guard of a realtime plant: see ``stall_timeout``.
+
+        ``faulthandler``'s timer runs in a C thread that needs neither the GIL nor the main
+        thread, so it fires also when the main loop is blocked in the middleware with the
+        GIL held (issue #12: in rcl_publish, ignoring SIGTERM): it writes every thread's
+        stack to the log and ends the process with exit code 1: no plant, no torque, loud.
+        Re-armed every quarter of the timeout (starting its thread costs ~0.1 ms).
+        """
+        timeout = self.stall_timeout
+        if timeout <= 0:
+            return
+        now = time.monotonic()
+        if now - self._stall_armed >= timeout / 4:
+            faulthandler.dump_traceback_later(timeout, exit=True)
+            self._stall_armed = now
 
     def _watchdog_period(self, timeout: float | None = None) -> float:
         """Lockstep timeout, or the shorter re-offer period while the loop is not closed."""
@@ -573,6 +671,8 @@ class PlantSimNode(Node):
 
     @quiet_on_shutdown
     def _on_command(self, msg: JointState) -> None:
+        if self.sim is None:          # queued before cleanup or shutdown
+            return
         ns = ns_of(msg.header.stamp)
         u = self._command_value(msg)
         if u is None:
@@ -659,6 +759,12 @@ class PlantSimNode(Node):
 
     @quiet_on_shutdown
     def _on_tick(self) -> None:
+        if not self.running:          # queued before deactivate
+            return
+        now = time.monotonic()
+        if self._last_tick is not None:
+            self.max_tick_gap = max(self.max_tick_gap, now - self._last_tick)
+        self._last_tick = now
         if not self._answered:
             self.deadline_misses += 1
             if not self._tripped:
@@ -666,11 +772,16 @@ class PlantSimNode(Node):
         if self._armed and not self._tripped \
                 and time.monotonic() - self._last_command_wall > self.command_timeout:
             self._trip(f"no valid command for more than {self.command_timeout:g} s")
+        self._guard_stall()
         self._advance()
 
     # -- services ---------------------------------------------------------------------------
 
     def _on_start(self, request: Trigger.Request, response: Trigger.Response):
+        if not self._active:
+            response.success = False
+            response.message = "not active: `ros2 lifecycle set plant_sim activate` first"
+            return response
         if self.running:
             response.success = False
             response.message = (f"already running ({self.timing_mode}) at sample "
@@ -684,6 +795,10 @@ class PlantSimNode(Node):
         return response
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response):
+        if self.sim is None:
+            response.success = False
+            response.message = "unconfigured: `ros2 lifecycle set plant_sim configure` first"
+            return response
         before = (f"sample {self.sim.samples}, t = {self.sim.time:.6f} s, "
                   f"{self.lockstep_misses} lockstep miss(es), {self.deadline_misses} deadline "
                   f"miss(es), {self.late_commands} late command(s)")
@@ -691,6 +806,8 @@ class PlantSimNode(Node):
         self._reset_counters()
         if self.running:
             self.watchdog = "ok"
+        self._publish_state()        # the new run id before the run's first sample
+        if self.running:
             self._publish_sample(reoffer=True)
             if self._watchdog is not None:
                 self._arm_watchdog(self._watchdog_period())
@@ -698,13 +815,14 @@ class PlantSimNode(Node):
         response.message = (f"reset to rest at sample 0, t = 0 (clock restarted); was {before}"
                             f"{'; running' if self.running else '; waiting for ~/start'}")
         self.get_logger().info(response.message)
-        self._publish_state()
         return response
 
     # -- state ------------------------------------------------------------------------------
 
     @quiet_on_shutdown
     def _on_state_timer(self) -> None:
+        if self.sim is None:
+            return
         now, samples = time.monotonic(), self.sim.samples
         mark_time, mark_samples = self._rate_mark
         if self.running and now > mark_time and samples >= mark_samples:
@@ -722,6 +840,7 @@ class PlantSimNode(Node):
                      f"{misses} miss(es), {self.late_commands} late"),
             values=[
                 _kv("running", self.running),
+                _kv("run", self.run_id),
                 _kv("timing_mode", self.timing_mode),
                 _kv("samples", samples),
                 _kv("time", self.sim.time),
@@ -740,6 +859,7 @@ class PlantSimNode(Node):
                 _kv("u_held", self.u_held),
                 _kv("load_force", self.sim.load_force),
                 _kv("sample_rate_hz", self.rate),
+                _kv("max_tick_gap", self.max_tick_gap),
                 _kv("latency_commands", self.latency.count),
                 _kv("latency_p50", self.latency.quantile(0.5)),
                 _kv("latency_p99", self.latency.quantile(0.99)),

@@ -202,7 +202,7 @@ class FakeLoop:
 
     def __init__(self, node, spin_until):
         from diagnostic_msgs.msg import DiagnosticArray
-        from rclpy.qos import QoSProfile, ReliabilityPolicy
+        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
         from sensor_msgs.msg import JointState
         from trajectory_msgs.msg import JointTrajectory
 
@@ -210,6 +210,9 @@ class FakeLoop:
         qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
         self.pub_meas = node.create_publisher(JointState, "measurement", qos)
         self.pub_ref = node.create_publisher(JointTrajectory, "reference", qos)
+        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.pub_plant_state = node.create_publisher(DiagnosticArray, "plant_state", latched)
         self.commands: dict[int, float] = {}
         self.state: dict = {}
         node.create_subscription(JointState, "command", self._on_command, qos)
@@ -218,6 +221,12 @@ class FakeLoop:
 
     def _on_command(self, msg):
         self.commands[_ns(msg.header.stamp)] = msg.effort[0]
+
+    def announce_run(self, run: str) -> None:
+        """Publish a plant_state with ``run``, as the plant does at start and ``~/reset``."""
+        from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+        self.pub_plant_state.publish(DiagnosticArray(status=[DiagnosticStatus(
+            name="plant_sim", values=[KeyValue(key="run", value=run)])]))
 
     def wait_connected(self):
         """Wait until the controller subscribes."""
@@ -329,13 +338,29 @@ def test_controller_rejects_bad_inputs_and_holds_a_safe_output(nodes, ros_node, 
     assert math.isfinite(loop.sample(k))
     loop.wait_state("safe_stop", "false")
     assert int(loop.state["resyncs"]) >= 1
-    # Plant reset (stamp 0) and a clock jump back by more than the stale window: new runs.
+    # Stamp 0 or a jump back without the plant announcing a new run: rejected, no reset.
     resets = int(loop.state["resets"])
+    rejected = int(loop.state["rejected_stamps"])
+    loop.announce_run("first")
+    spin_until(ros_node, lambda: False, 0.3)
+    loop.commands.pop(0)
+    assert loop.sample(0, answered=False, measurement_first=True) is None
+    loop.sample(k + 1)
+    loop.wait_state("rejected_stamps", rejected + 1)
+    assert loop.state["resets"] == str(resets), loop.state
+    # The plant announces a reset (a new run id): the next valid stamp going back is one.
+    loop.announce_run("second")
+    spin_until(ros_node, lambda: False, 0.3)
     assert math.isfinite(loop.sample(0, measurement_first=True))
     loop.wait_state("resets", resets + 1)
     for j in range(1, 400, 1):
         loop.sample(j)
-    loop.sample(100, measurement_first=True)    # 0.3 s back, not 0: a clock jump
+    # A clock jump back by 0.3 s: confirmed by three valid samples in a row, as a jump forward.
+    for j in (100, 101, 102):
+        loop.commands.pop(j * TS_NS)
+    for j in (100, 101):
+        assert loop.sample(j, answered=False, measurement_first=True) is None
+    assert math.isfinite(loop.sample(102, measurement_first=True))
     loop.wait_state("resets", resets + 2)
     assert controller.running, controller.log_text()
 
@@ -370,6 +395,322 @@ def test_reference_generator_ignores_bad_stamps(nodes, ros_node, spin_until):
     assert 9000 * TS_NS not in got and state["state"] == "running"
     assert generator.running
 
+
+
+@pytest.mark.ros
+def test_stale_empty_spoofed_and_replayed_messages_never_move_a_drive_at_rest(nodes, ros_node,
+                                                                               spin_until):
+    """Issue #12.4 with the three node processes: carriage at rest at 20 mm, lockstep.
+
+    Injected on ``measurement`` and ``reference`` while the loop runs: stamp 0 with a valid
+    carriage at 0 (a spoofed reset), empty messages, stale stamps, a replay of a measurement
+    of the motion, a far-future stamp; references at stamp 0 and for the coming samples at
+    0 mm, with points 1 ns apart and with a jerk beyond the limit. No reset, no profile
+    restart, no stall, the carriage within one encoder count.
+    """
+    from builtin_interfaces.msg import Duration
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import JointState
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+    deep = QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE)
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    truth: list = []
+    measured: list = []
+    state = {"controller": {}, "profile": {}, "plant": {}}
+    ros_node.create_subscription(JointState, "ground_truth", truth.append, deep, raw=True)
+    ros_node.create_subscription(JointState, "measurement", measured.append, deep, raw=True)
+    for topic, key in (("controller_state", "controller"), ("profile_state", "profile"),
+                       ("plant_state", "plant")):
+        ros_node.create_subscription(
+            DiagnosticArray, topic,
+            lambda m, key=key: state[key].update(_values(m)),
+            latched if key != "controller" else deep)
+    pub_meas = ros_node.create_publisher(JointState, "measurement", deep)
+    pub_ref = ros_node.create_publisher(JointTrajectory, "reference", deep)
+    procs = [
+        nodes.start("controller", launching.ros_args(params={"compensation": "injected"}),
+                    name="controller"),
+        nodes.start("reference_generator", launching.ros_args(params={
+            "profile": "unidirectional", "distance": 0.02, "dwell_after": 0.1}),
+            name="reference_generator"),
+        nodes.start("plant_sim", launching.ros_args(params={"lockstep_timeout": 5.0}),
+                    name="plant_sim"),
+    ]
+    for proc in procs:
+        assert proc.wait_for_log(r"\]: ready", READY), nodes.logs()
+
+    def last_truth():
+        m = deserialize_message(truth[-1], JointState)
+        return _ns(m.header.stamp) // TS_NS, m.position[2]
+
+    assert spin_until(ros_node, lambda: state["profile"].get("state") == "done"
+                      and len(truth) > 0, 60.0), (state, nodes.logs())
+    k_done = round(float(state["profile"]["end_time"]) / 1e-3)   # by stamp: the test lags
+    assert spin_until(ros_node, lambda: last_truth()[0] > k_done + 300, 30.0), nodes.logs()
+    k0, x0 = last_truth()
+    assert abs(x0 - 0.02) < 5e-6, x0                        # at rest at 20 mm
+    assert spin_until(ros_node, lambda: "resets" in state["controller"]
+                      and "rejected_stamps" in state["profile"]
+                      and "lockstep_misses" in state["plant"], 10.0), state
+    before = dict(state["controller"]), dict(state["profile"]), dict(state["plant"])
+    assert before[0]["resets"] == "0" and before[1]["state"] == "done", before
+    replay = measured[len(measured) // 4]                   # a sample of the motion
+    n_truth = len(truth)
+
+    def meas(ns, position=0.0, empty=False):
+        msg = JointState() if empty else JointState(
+            name=["motor", "carriage"], position=[NAN, position], velocity=[0.0, NAN])
+        msg.header.stamp = _stamp(ns)
+        pub_meas.publish(msg)
+
+    def ref(ns, position=0.0, dt_ns=TS_NS, a1=0.0, empty=False):
+        points = [] if empty else [
+            JointTrajectoryPoint(positions=[position], velocities=[0.0], accelerations=[a],
+                                 time_from_start=Duration(nanosec=t))
+            for t, a in ((0, 0.0), (dt_ns, a1))]
+        msg = JointTrajectory(joint_names=[] if empty else ["carriage"], points=points)
+        msg.header.stamp = _stamp(ns)
+        pub_ref.publish(msg)
+
+    # One message at a time: a burst of more than the loop readers' depth (10) would push
+    # the real samples out of the controller's queue (see the README, "Reliability").
+    for _ in range(5):
+        k = last_truth()[0]          # (lags the loop by what the test has not read yet)
+        for inject in (
+                lambda: meas(0),                                # a spoofed reset: at 0 mm
+                lambda: meas(0, empty=True),                    # `ros2 topic pub ... "{}"`
+                lambda: meas((k - 50) * TS_NS, position=0.019),  # stale
+                lambda: pub_meas.publish(replay),               # replayed
+                lambda: meas((k + 5000) * TS_NS),               # far future
+                lambda: ref(0),                                 # stale, at 0 mm
+                lambda: ref((k + 100) * TS_NS, empty=True),
+                lambda: ref((k + 40) * TS_NS),                  # spoofed: a coming sample at 0 mm
+                lambda: ref((k + 80) * TS_NS),
+                lambda: ref((k + 150) * TS_NS, position=0.02, dt_ns=1),    # 1 ns apart
+                lambda: ref((k + 160) * TS_NS, position=0.02, a1=2.0)):    # 2000 m/s^3
+            inject()
+            spin_until(ros_node, lambda: False, 0.01)
+    k_end = last_truth()[0]
+    assert spin_until(ros_node, lambda: last_truth()[0] > k_end + 300, 30.0), nodes.logs()
+    after = dict(state["controller"]), dict(state["profile"]), dict(state["plant"])
+    positions = np.array([deserialize_message(d, JointState).position[2]
+                          for d in truth[n_truth:]])
+    print(f"\nat rest at {x0 * 1e3:.6f} mm from sample {k0}; {len(positions)} samples after: "
+          f"position {positions.min() * 1e3:.6f} .. {positions.max() * 1e3:.6f} mm; "
+          f"controller rejected stamps {after[0]['rejected_stamps']}, references "
+          f"{after[0]['rejected_references']}; generator rejected stamps "
+          f"{after[1]['rejected_stamps']}; last: {after[0]['last_rejection']}")
+    assert np.max(np.abs(positions - x0)) <= 1.25e-6
+    assert after[0]["resets"] == "0", after[0]
+    assert after[1]["state"] == "done" and after[1]["start_time"] == before[1]["start_time"]
+    assert after[2]["lockstep_misses"] == before[2]["lockstep_misses"], after[2]   # no stall
+    assert int(after[0]["rejected_stamps"]) >= 5 * 5 - 5     # (the replay may be a repeat)
+    assert int(after[0]["rejected_references"]) >= 5 * 4     # stamp 0, empty, 1 ns, jerk
+    assert int(after[1]["rejected_stamps"]) >= 5 * 3
+    assert all(proc.running for proc in procs), nodes.logs()
+
+
+@pytest.mark.ros
+def test_services_answer_300_requests_in_flight(nodes, ros_node, spin_until):
+    """Issue #12.6: 300 concurrent calls, 150 from one client and 150 from five, all answered.
+
+    rclpy's default service QoS keeps 10 requests: the 11th of a burst was dropped without a
+    word. Answered means a response each, success or a refusal that says why.
+    """
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from std_srvs.srv import SetBool, Trigger
+
+    controller = nodes.start("controller", [], name="controller")
+    plant = nodes.start("plant_sim", launching.ros_args(params={"autostart": False}),
+                        name="plant_sim")
+    for proc in (controller, plant):
+        assert proc.wait_for_log(r"\]: ready", READY), nodes.logs()
+    deep = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+    one = ros_node.create_client(SetBool, "controller/set_enable", qos_profile=deep)
+    five = [ros_node.create_client(Trigger, "plant_sim/start", qos_profile=deep)
+            for _ in range(5)]
+    for client in (one, *five):
+        assert client.wait_for_service(20.0), client.srv_name
+    spin_until(ros_node, lambda: False, 0.5)      # the server has matched every client
+    futures = [one.call_async(SetBool.Request(data=True)) for _ in range(150)]
+    futures += [client.call_async(Trigger.Request()) for _ in range(30) for client in five]
+    spin_until(ros_node, lambda: all(f.done() for f in futures), 30.0)
+    answered = [f.result() for f in futures if f.done()]
+    print(f"\n{len(answered)} of {len(futures)} answered")
+    assert len(answered) == len(futures)
+    assert all(r.success and r.message == "enable: true -> true" for r in answered[:150])
+    starts = answered[150:]
+    assert sum(r.success for r in starts) == 1          # one starts it, 149 are refused ...
+    assert all("already running" in r.message for r in starts if not r.success)   # ... visibly
+
+
+@pytest.mark.ros
+def test_managed_nodes_step_and_command_only_while_active(nodes, ros_node, spin_until):
+    """Issue #13.4: plant_sim and controller as lifecycle nodes, driven by service calls.
+
+    Unconfigured: no loop topics. Configured (inactive): the topics, but no step, no command.
+    The plant active, the controller not: the plant offers sample 0 and nobody answers.
+    Both active: the loop runs. Plant deactivated in the motion: no more steps, 0 V held;
+    activated again, the loop goes on. Controller deactivated: no more commands, the plant's
+    watchdog zeroes the torque. Cleanup, then
+    configure and activate again: a new run from sample 0. Shutdown ends the state machine.
+    """
+    from diagnostic_msgs.msg import DiagnosticArray
+    from lifecycle_msgs.msg import Transition
+    from lifecycle_msgs.srv import ChangeState, GetState
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import JointState
+
+    deep = QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE)
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    commands: list = []
+    measurements: list = []
+    plant: dict = {}
+    ros_node.create_subscription(JointState, "command",
+                                 lambda m: commands.append(_ns(m.header.stamp)), deep)
+    ros_node.create_subscription(JointState, "measurement",
+                                 lambda m: measurements.append(_ns(m.header.stamp)), deep)
+    ros_node.create_subscription(DiagnosticArray, "plant_state",
+                                 lambda m: plant.update(_values(m)), latched)
+    procs = {
+        "plant_sim": nodes.start("plant_sim", launching.ros_args(params={
+            "autoactivate": False, "lockstep_timeout": 0.05}), name="plant_sim"),
+        "controller": nodes.start("controller", launching.ros_args(params={
+            "autoactivate": False}), name="controller"),
+        "reference_generator": nodes.start("reference_generator", [],
+                                           name="reference_generator"),
+    }
+    for name in ("plant_sim", "controller"):
+        assert procs[name].wait_for_log("unconfigured: waiting", READY), nodes.logs()
+    change = {name: ros_node.create_client(ChangeState, f"/{name}/change_state")
+              for name in ("plant_sim", "controller")}
+    get = {name: ros_node.create_client(GetState, f"/{name}/get_state") for name in change}
+
+    def state(name: str) -> str:
+        return _call(spin_until, ros_node, get[name], GetState.Request()).current_state.label
+
+    def transition(name: str, transition_id: int) -> None:
+        request = ChangeState.Request(transition=Transition(id=transition_id))
+        assert _call(spin_until, ros_node, change[name], request).success, nodes.logs()
+
+    assert state("plant_sim") == state("controller") == "unconfigured"
+    assert ros_node.count_publishers("measurement") == 0
+    assert ros_node.count_publishers("command") == 0
+    for name in change:
+        transition(name, Transition.TRANSITION_CONFIGURE)
+    assert state("plant_sim") == state("controller") == "inactive"
+    assert spin_until(ros_node, lambda: ros_node.count_publishers("measurement") == 1
+                      and ros_node.count_publishers("command") == 1, 10.0)
+    spin_until(ros_node, lambda: False, 0.5)
+    assert not measurements and not commands
+    # The plant active, the controller inactive: sample 0 offered, never answered.
+    transition("plant_sim", Transition.TRANSITION_ACTIVATE)
+    assert spin_until(ros_node, lambda: len(measurements) >= 3, 10.0), nodes.logs()
+    spin_until(ros_node, lambda: False, 0.5)
+    assert set(measurements) == {0} and not commands
+    # Both active: the loop runs.
+    transition("controller", Transition.TRANSITION_ACTIVATE)
+    assert state("controller") == "active"
+    assert spin_until(ros_node, lambda: len(commands) > 500, 30.0), nodes.logs()
+    # Plant deactivated in the motion: no step, 0 V; activated again: the loop goes on.
+    # (The test reads with a lag: what came after a transition is told by the stamps.)
+    assert spin_until(ros_node, lambda: float(plant.get("u_held", 0.0)) != 0.0, 10.0), plant
+    transition("plant_sim", Transition.TRANSITION_DEACTIVATE)
+    assert state("plant_sim") == "inactive"
+    assert spin_until(ros_node, lambda: plant.get("running") == "false"
+                      and plant["watchdog"].startswith("inactive"), 5.0), plant
+    assert float(plant["u_held"]) == 0.0, plant
+    k_stop = int(plant["samples"])
+    spin_until(ros_node, lambda: False, 1.0)
+    assert max(measurements) == k_stop * TS_NS, (max(measurements), k_stop)
+    assert int(plant["samples"]) == k_stop
+    transition("plant_sim", Transition.TRANSITION_ACTIVATE)
+    assert spin_until(ros_node, lambda: max(commands) > (k_stop + 300) * TS_NS, 30.0), \
+        nodes.logs()
+    # Controller deactivated: no command from then on; the watchdog zeroes the torque.
+    transition("controller", Transition.TRANSITION_DEACTIVATE)
+    assert spin_until(ros_node, lambda: plant.get("watchdog_tripped") == "true"
+                      and float(plant["u_held"]) == 0.0, 10.0), plant
+    k_trip = int(plant["samples"])
+    spin_until(ros_node, lambda: False, 1.0)
+    assert max(commands) < (k_trip - 4) * TS_NS, (max(commands), k_trip)   # 5 missed
+    transition("plant_sim", Transition.TRANSITION_DEACTIVATE)
+    # Cleanup: the endpoints go; configure and activate again: a new run from sample 0.
+    transition("plant_sim", Transition.TRANSITION_CLEANUP)
+    assert state("plant_sim") == "unconfigured"
+    assert spin_until(ros_node, lambda: ros_node.count_publishers("measurement") == 0, 10.0)
+    run = plant["run"]
+    measurements.clear()
+    commands.clear()
+    for name in ("plant_sim", "controller"):
+        transition(name, Transition.TRANSITION_CONFIGURE if name == "plant_sim"
+                   else Transition.TRANSITION_ACTIVATE)
+    transition("plant_sim", Transition.TRANSITION_ACTIVATE)
+    assert spin_until(ros_node, lambda: len(commands) > 300, 30.0), nodes.logs()
+    assert measurements[0] == 0 and plant["run"] != run
+    for name in change:
+        transition(name, Transition.TRANSITION_ACTIVE_SHUTDOWN)
+        assert state(name) == "finalized"
+    assert all(p.running for p in procs.values()), nodes.logs()
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+@pytest.mark.skipif(not (BIN / "ros2").exists(),
+                    reason="the real ros2 CLI is not installed: ../shared/ros2_tools/install.sh "
+                           ".venv/bin/python")
+def test_managed_nodes_with_the_real_ros2_lifecycle_cli(nodes, ros_node, spin_until):
+    """``ros2 lifecycle nodes/get/set`` (ros2cli jazzy) drive plant_sim and the controller."""
+    import subprocess
+
+    from sensor_msgs.msg import JointState
+
+    commands: list = []
+    ros_node.create_subscription(JointState, "command",
+                                 lambda m: commands.append(_ns(m.header.stamp)), 5000)
+    plant = _plant_state(ros_node)
+    for name, params in (("plant_sim", {"lockstep_timeout": 0.05}), ("controller", {})):
+        proc = nodes.start(name, launching.ros_args(params={"autoactivate": False, **params}),
+                           name=name)
+        assert proc.wait_for_log("unconfigured: waiting", READY), proc.log_text()
+    nodes.start("reference_generator", [], name="reference_generator")
+    env = {**launching.ros_env(), "AMENT_PREFIX_PATH": str(BIN.parent)}
+
+    def ros2(*args: str) -> str:
+        """Run ``ros2 lifecycle ARGS``; again while its fresh participant misses the node."""
+        for _ in range(5):
+            done = subprocess.run([str(BIN / "ros2"), "lifecycle", *args, "--no-daemon",
+                                   "--spin-time", "5"], env=env, capture_output=True,
+                                  text=True, timeout=60)
+            if "Node not found" not in done.stderr:
+                break
+        assert done.returncode == 0, (args, done.stdout, done.stderr)
+        return done.stdout
+
+    listed = []
+    for _ in range(5):      # a fresh CLI participant discovers the graph within its spin time
+        listed = ros2("nodes").split()
+        if len(listed) == 2:
+            break
+    assert listed == ["/controller", "/plant_sim"]
+    assert ros2("get", "/plant_sim").startswith("unconfigured [1]")
+    for name in ("/plant_sim", "/controller"):
+        for transition in ("configure", "activate"):
+            assert "Transitioning successful" in ros2("set", name, transition)
+        assert ros2("get", name).startswith("active [3]")
+    assert spin_until(ros_node, lambda: len(commands) > 300, 30.0), nodes.logs()
+    assert "Transitioning successful" in ros2("set", "/controller", "deactivate")
+    assert ros2("get", "/controller").startswith("inactive [2]")
+    # Nothing commanded after: the plant misses 5 samples, trips and waits (test reads lag).
+    assert spin_until(ros_node, lambda: plant.get("watchdog_tripped") == "true", 20.0), plant
+    k_trip = int(plant["samples"])
+    spin_until(ros_node, lambda: False, 1.0)
+    assert max(commands) < (k_trip - 4) * TS_NS, (max(commands), k_trip)
 
 # -- ROS: the plant ---------------------------------------------------------------------------
 
@@ -723,6 +1064,78 @@ def test_lost_measurements_through_ros_equal_the_offline_run(nodes, ros_node, sp
 
 # -- ROS: parameters, services, shutdown -------------------------------------------------------
 
+def test_plausible_limits_follow_from_the_plant():
+    """Issue #12.7: the load force the motor holds and the acceleration the drive reaches.
+
+    The defaults against config/reference.yaml's sizing (1.23 m/s^2, from rounded figures),
+    and both move with the drive's parameters.
+    """
+    from emps_plant_sim.params import load_plant_params
+
+    p = load_plant_params()
+    assert p.max_load_force == pytest.approx(0.1575 / (0.004 / (2 * math.pi)))   # 247 N
+    assert p.max_acceleration == pytest.approx(1.23, abs=0.02)
+    assert p.replace(**{"amplifier.gain": 2 * p.amp_gain}).max_load_force \
+        == pytest.approx(2 * p.max_load_force)
+    heavier = p.replace(**{"carriage.mass": 50.0})
+    assert heavier.max_acceleration < 0.8 * p.max_acceleration     # m i^2 adds 2e-5 kg m^2
+    wheel = p.replace(**{"friction_wheel.engaged": True})      # more break-away torque
+    assert wheel.max_acceleration < p.max_acceleration
+
+
+@pytest.mark.ros
+def test_parameter_ranges_are_derived_from_the_plant(nodes, ros_node, spin_until):
+    """Issue #12.7 through ROS: declared ranges from the drive, absurd values refused.
+
+    ``disturbance.step_force`` within 4x the load force the motor holds, ``peak_acceleration``
+    within what the drive reaches, the initial break-away torques within the motor's torque;
+    at start-up too (the node does not start, and says why).
+    """
+    from rcl_interfaces.srv import DescribeParameters
+
+    from emps_plant_sim.params import load_plant_params
+
+    plant = load_plant_params()
+    force, accel, torque = (4 * plant.max_load_force, plant.max_acceleration,
+                            plant.max_motor_torque)
+    procs = {name: nodes.start(name, launching.ros_args(params=params), name=name)
+             for name, params in (("controller", {}), ("reference_generator", {}),
+                                  ("plant_sim", {"autostart": False}))}
+    for proc in procs.values():
+        assert proc.wait_for_log(r"\]: ready", READY), proc.log_text()
+    cases = {   # parameter: (range it must declare, refused, accepted)
+        "plant_sim": {"disturbance.step_force": ((-force, force), (1e6, -1.01 * force),
+                                                 (0.99 * force, -1.6 * plant.max_load_force))},
+        "reference_generator": {"peak_acceleration": ((0.0, accel), (1000.0, 1.01 * accel),
+                                                      (0.99 * accel,))},
+        "controller": {"friction_model.ms_pos_init": ((0.0, torque), (10.0, 1.01 * torque),
+                                                      (0.99 * torque,)),
+                       "friction_model.ms_neg_init": ((-torque, 0.0), (-10.0,),
+                                                      (-0.99 * torque,))},
+    }
+    for name, parameters in cases.items():
+        client = _client(ros_node, f"/{name}")
+        describe = ros_node.create_client(DescribeParameters, f"/{name}/describe_parameters")
+        response = _call(spin_until, ros_node, describe,
+                         DescribeParameters.Request(names=list(parameters)))
+        for descriptor, (parameter, (declared, refused, accepted)) in zip(
+                response.descriptors, parameters.items()):
+            span = descriptor.floating_point_range[0]
+            assert (span.from_value, span.to_value) == pytest.approx(declared), parameter
+            for value in refused:
+                result = _set(spin_until, ros_node, client, parameter, value)
+                assert not result.successful and result.reason, (parameter, value)
+            for value in accepted:
+                assert _set(spin_until, ros_node, client, parameter, value).successful, \
+                    (parameter, value)
+    # At start-up: a clear error, exit code 1.
+    for name, params in (("plant_sim", {"disturbance.step_force": 1e6}),
+                         ("reference_generator", {"peak_acceleration": 1000.0}),
+                         ("controller", {"friction_model.ms_pos_init": 10.0})):
+        proc = nodes.start(name, launching.ros_args(params=params), name=f"{name}_absurd")
+        assert proc.wait(60.0) == 1, proc.log_text()
+        assert "cannot start" in proc.log_text(), proc.log_text()
+
 @pytest.mark.ros
 def test_bad_parameters_and_senseless_service_calls_are_refused(nodes, ros_node, spin_until):
     """Out-of-range and wrong-type values are refused with a reason, the old value stays."""
@@ -823,6 +1236,73 @@ def test_a_node_that_does_not_stop_logs_its_stacks_before_sigkill(nodes):
     assert 1.0 <= elapsed < 1.0 + launching.STACK_DUMP_WAIT + 1.0, elapsed
     assert "most recent call first" in log and "in stuck_in_spin" in log, log
 
+
+@pytest.mark.ros
+def test_nodes_use_no_shared_memory_transport(nodes, ros_node, spin_until):
+    """Issue #12.5: with ``launching.ros_env`` no node maps a Fast DDS shared-memory segment.
+
+    A peer killed while it held its shared-memory port's mutex froze every writer to it; the
+    package's profile (config/fastdds_udp.xml) leaves UDP on 127.0.0.1 only. Fast DDS's
+    default (here: the profile removed) maps the segments, so the check tells the two apart.
+    """
+    import pathlib
+
+    def segments(proc) -> list:
+        maps = pathlib.Path(f"/proc/{proc.pid}/maps").read_text().splitlines()
+        return sorted({line.split()[-1] for line in maps if "/dev/shm/fastrtps" in line})
+
+    plant = nodes.start("plant_sim", [], name="plant_sim")
+    controller = nodes.start("controller", [], name="controller")
+    generator = nodes.start("reference_generator", [], name="reference_generator")
+    for proc in (plant, controller, generator):
+        assert proc.wait_for_log(r"\]: ready", READY), proc.log_text()
+    assert plant.wait_for_log("started at", 30.0), nodes.logs()      # the loop runs over UDP
+    assert [segments(p) for p in (plant, controller, generator)] == [[], [], []]
+    env = dict(nodes.env)
+    env.pop("FASTRTPS_DEFAULT_PROFILES_FILE")
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    with launching.node_group(env=env, log_dir=pathlib.Path(plant.log_path).parent / "shm") \
+            as group:
+        default = group.start("plant_sim", [], name="plant_shm")
+        assert default.wait_for_log(r"\]: ready", READY), default.log_text()
+        assert segments(default), "Fast DDS's default maps shared memory: the check is void"
+
+STALLING_PLANT = """
+import sys, time
+from emps_control.nodes.common import run_node
+from emps_plant_sim.node import PlantNodeError, PlantSimNode
+
+class Stalling(PlantSimNode):
+    def __init__(self):
+        super().__init__()
+        self.create_timer(1.0, self.stall)
+
+    def stall(self):
+        self.get_logger().info("stalling")
+        time.sleep(10.0)      # as a publish blocked in the middleware
+
+sys.exit(run_node(Stalling, "plant_sim", (PlantNodeError,)))
+"""
+
+
+@pytest.mark.ros
+def test_a_stalled_realtime_plant_ends_with_its_stacks(nodes):
+    """Issue #12.5: a main loop stalled for ``stall_timeout`` ends the plant, loudly.
+
+    The stall stands for a publish blocked in the middleware with the GIL held; the guard is
+    faulthandler's C timer, so it fires although no Python code of the process runs.
+    """
+    proc = nodes.start(sys.executable, ["-c", STALLING_PLANT, *launching.ros_args(params={
+        "timing_mode": "realtime", "stall_timeout": 0.2})], name="plant_sim")
+    assert proc.wait_for_log(r"\]: stalling", READY), proc.log_text()
+    stalled = time.monotonic()
+    code = proc.wait(5.0)
+    elapsed = time.monotonic() - stalled
+    log = proc.log_text()
+    print(f"stalled plant ended {elapsed * 1e3:.0f} ms after the stall was seen in its log")
+    assert code == 1, log
+    assert elapsed < 0.2 + 1.0, elapsed       # the guard, not the end of the 10 s stall
+    assert "Timeout (0:00:00.2" in log and "in stall" in log, log
 
 @pytest.mark.ros
 def test_a_node_that_crashes_logs_its_stacks(nodes):

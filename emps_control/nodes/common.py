@@ -1,7 +1,7 @@
 """Helpers shared by the ROS nodes (plant_sim, reference_generator, controller, recorder).
 
 One place for what the nodes must agree on: the QoS of the loop topics, stamp <-> ns, the
-stamp rule of the loop, how a parameter is declared and described, and how a node process
+plant's run id, how a parameter is declared and described, and how a node process
 starts and ends (exit codes, fast exit from the command line).
 """
 
@@ -23,6 +23,7 @@ from diagnostic_msgs.msg import KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
@@ -34,9 +35,6 @@ try:  # rclpy 7.1.6 (the pinned Jazzy wheels) has it; older Jazzy releases may n
 except ImportError:  # pragma: no cover
     EventsExecutor = None
 
-STALE_WINDOW = 0.1   # s: a stamp at most this far back (and not 0) is a stale message, not a reset
-FUTURE_WINDOW = 1.0  # s: a stamp further ahead than this is rejected ...
-FUTURE_CONFIRM = 3   # ... unless this many in a row go on from each other (a clock jump)
 PARAMETER_ERRORS = (InvalidParameterTypeException, InvalidParameterValueException)
 
 
@@ -62,6 +60,10 @@ LOOP_QOS = reliable_qos(1000)
 LOOP_READ_QOS = reliable_qos(10)
 ACK_PACE = 500   # lockstep: samples between waits for the readers' acknowledgements (< 1000)
 STATE_QOS = reliable_qos(1, transient_local=True)    # latched state (plant_state, profile_state)
+# The nodes' services: rclpy's default service QoS keeps 10 requests (and responses), so the
+# 11th of a burst of concurrent calls was dropped without an answer. 1000 answers any burst a
+# user can plausibly send (tested with 300 in flight); each request is still served in turn.
+SERVICE_QOS = reliable_qos(1000)
 
 
 def stamp_of(ns: int) -> Time:
@@ -112,35 +114,13 @@ def kv(key: str, value) -> KeyValue:
     return KeyValue(key=key, value=text)
 
 
-class StampGuard:
-    """The loop's rule for a new stamp ``ns`` against the last accepted one (both in ns).
-
-    Shared by the controller and the reference generator so both answer the same samples:
-    going back to 0 (a plant reset or restart) or by more than ``STALE_WINDOW`` (a clock jump
-    back) is a new run; going back less is a stale message. More than ``FUTURE_WINDOW`` ahead
-    is rejected unless ``FUTURE_CONFIRM`` such stamps in a row go on from each other (the
-    clock really jumped). What "the last accepted stamp" is stays with the caller.
-    """
-
-    def __init__(self):
-        self._future: list[int] = []
-
-    def problem(self, ns: int, last: int | None) -> str:
-        """Return '' if ``ns`` may be processed, else why not (from the past, far future)."""
-        if last is None:
-            return ""
-        if ns < last and ns != 0 and last - ns <= STALE_WINDOW * 1e9:
-            return f"is from the past ({(last - ns) * 1e-9:.6f} s before the last one)"
-        if ns - last > FUTURE_WINDOW * 1e9:
-            run = self._future
-            if run and 0 < ns - run[-1] <= FUTURE_WINDOW * 1e9:
-                run.append(ns)
-            else:
-                run[:] = [ns]
-            if len(run) < FUTURE_CONFIRM:
-                return f"is far in the future ({(ns - last) * 1e-9:.6f} s after the last one)"
-        self._future = []
-        return ""
+def plant_run(msg) -> str:
+    """Return the ``run`` of a ``plant_state`` message ("" if none): new at each start, reset."""
+    for status in msg.status[:1]:
+        for value in status.values:
+            if value.key == "run":
+                return value.value
+    return ""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -214,6 +194,122 @@ def declare_parameters(node, defaults: dict, specs: dict, fallback: Spec) -> Non
     node.add_pre_set_parameters_callback(
         lambda parameters: [_as_double(p) if p.name in doubles else p for p in parameters])
 
+
+AUTOACTIVATE = Spec("Configure and activate at start, so that `ros2 run` and the launch file "
+                    "give a working node; false: wait for `ros2 lifecycle set` (bool)")
+
+
+class ManagedNode(LifecycleNode):
+    """A node managed by the ROS 2 lifecycle, as ros2_control's controllers and nav2's nodes.
+
+    A subclass declares its parameters in ``__init__`` (they can be read and set while it is
+    unconfigured) and ends it with :meth:`autoactivate`; :meth:`configure` builds the rest
+    (an error fails the transition, logged; at start it is a ``startup_error`` with the
+    message of a ``configure_errors`` one, else raised as it is), :meth:`activate`
+    and :meth:`deactivate` say what being active means, :meth:`cleanup` drops what configure
+    built. Cleanup and shutdown destroy every publisher, subscription, service, client and
+    timer created since configure began, so a configure after a cleanup starts afresh.
+    """
+
+    configure_errors: tuple = ()
+    startup_error: type[Exception] = RuntimeError
+
+    def __init__(self, node_name: str, **kwargs):
+        super().__init__(node_name, **kwargs)
+        self.configure_error: Exception | None = None
+        self._baseline: dict | None = None
+
+    def autoactivate(self) -> None:
+        """Configure and activate now if the ``autoactivate`` parameter is true.
+
+        A failed configure is then a start-up error: its exception is raised.
+        """
+        if not self.get_parameter("autoactivate").value:
+            self.get_logger().info("unconfigured: waiting for `ros2 lifecycle set`")
+            return
+        if self.trigger_configure() != TransitionCallbackReturn.SUCCESS:
+            error = self.configure_error
+            if isinstance(error, self.configure_errors):
+                raise self.startup_error(str(error)) from None
+            raise error or RuntimeError("configure failed")
+        if self.trigger_activate() != TransitionCallbackReturn.SUCCESS:
+            raise RuntimeError("activate failed")
+
+    def configure(self) -> None:
+        """Build what the node needs to run (load, design, endpoints)."""
+
+    def activate(self) -> None:
+        """Start acting (stepping, commanding)."""
+
+    def deactivate(self) -> None:
+        """Stop acting: zero torque."""
+
+    def cleanup(self) -> None:
+        """Drop what :meth:`configure` built (the endpoints are destroyed afterwards)."""
+
+    def destroy_node(self) -> None:
+        """Destroy the node, then its lifecycle state machine.
+
+        The state machine holds the node's handle: without this the node would stay in the
+        graph until the process ends (rclpy 7.1 does not destroy it).
+        """
+        super().destroy_node()
+        self._state_machine.destroy_when_not_in_use()
+
+    def _entities(self) -> dict:
+        return {"publisher": set(self.publishers), "subscription": set(self.subscriptions),
+                "service": set(self.services), "client": set(self.clients),
+                "timer": set(self.timers)}
+
+    def _destroy_configured(self) -> None:
+        if self._baseline is None:
+            return
+        for kind, entities in self._entities().items():
+            destroy = getattr(self, f"destroy_{kind}")
+            for entity in entities - self._baseline[kind]:
+                destroy(entity)
+        self._baseline = None
+
+    def on_configure(self, state) -> TransitionCallbackReturn:
+        """Run :meth:`configure`; on a ``configure_errors`` error undo it and fail."""
+        self._baseline = self._entities()
+        self.configure_error = None
+        try:
+            self.configure()
+        except Exception as exc:  # logged and kept: rclpy would swallow it without a word
+            self.configure_error = exc
+            self._destroy_configured()
+            self.get_logger().error(f"configure failed: {type(exc).__name__}: {exc}")
+            return TransitionCallbackReturn.FAILURE
+        self.get_logger().info("configured")
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_activate(self, state) -> TransitionCallbackReturn:
+        """Run :meth:`activate` (and activate lifecycle publishers, if any)."""
+        self.activate()
+        return super().on_activate(state)
+
+    def on_deactivate(self, state) -> TransitionCallbackReturn:
+        """Run :meth:`deactivate`."""
+        self.deactivate()
+        self.get_logger().info("deactivated")
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state) -> TransitionCallbackReturn:
+        """Run :meth:`cleanup`, then destroy the endpoints configure created."""
+        self.cleanup()
+        self._destroy_configured()
+        self.get_logger().info("cleaned up: unconfigured")
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state) -> TransitionCallbackReturn:
+        """Deactivate and clean up from whatever state the node is in."""
+        if state.label == "active":
+            self.deactivate()
+        if state.label in ("active", "inactive"):
+            self.cleanup()
+            self._destroy_configured()
+        return TransitionCallbackReturn.SUCCESS
 
 EXECUTORS = ("events", "single_threaded")
 

@@ -12,11 +12,15 @@ tacho motor velocity, the encoder carriage position and the reference of exactly
 are NaN or missing gives a prediction-only step (``Controller.step(None, None, ref)``).
 Samples are processed in stamp order; a pair older than the last step is dropped (counted);
 a repeated measurement of the sample just stepped (the plant re-offering its first sample) is
-answered with the same command again, without stepping twice. A
-measurement stamp that goes back (plant ``~/reset``) resets the observer and the friction
-model's filter (adapted ``M_S+-`` kept), so the next run starts like a fresh offline run; a
-reference stamp that does not go forward starts the generator's new run, and the pending
-references of the old one are dropped.
+answered with the same command again, without stepping twice. Validate, then act
+(:mod:`~emps_control.nodes.supervisor`): a measurement stamp that goes back is a new plant run
+only when the plant announced one (a new ``run`` in ``plant_state``, after ``~/reset`` or a
+restart) or after 3 valid measurements in a row confirm it; then the observer and the friction
+model's filter are reset (adapted ``M_S+-`` kept) and what is pending of the old run dropped,
+so the next run starts like a fresh offline run. Any other stamp going back is rejected and
+changes nothing. A reference must have two points one sample period apart, a jerk within
+``limits.max_jerk`` and a first point equal to what its predecessor announced; a rejected
+one never replaces a valid one of the same sample.
 
 Topics and QoS: ``measurement``, ``reference`` (in, keep last 10) and ``command`` (out, keep
 last 1000) reliable, volatile (lockstep must lose nothing); ``controller_state``
@@ -42,6 +46,12 @@ with the held command), more than ``limits.max_prediction_samples`` in a row giv
 valid measurement returns, which re-initialises the observer from it (``Controller.resync``),
 as does joining a running plant. ``limits.*`` and ``resync.keep_adapted`` are node parameters.
 
+A lifecycle node (:class:`~emps_control.nodes.common.ManagedNode`): configure designs the
+controller and creates the endpoints, only an active controller steps and commands (it joins
+the loop afresh at activation, resync from the first measurement), deactivate makes it command
+nothing (the plant's watchdog then commands 0 V); ``autoactivate`` (default true) configures
+and activates at start.
+
 Services: ``~/set_enable`` and ``~/set_adapt`` (std_srvs/SetBool, the message says what changed,
 e.g. ``adapt: false -> true``; ``set_adapt true`` while enable is false is refused),
 ``~/reset_friction_model`` (std_srvs/Trigger: ``M_S+-`` back to
@@ -50,11 +60,11 @@ their initial values, adaptation filter cleared).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool, Trigger
@@ -65,20 +75,34 @@ from emps_control.controller import ControllerOutput
 from emps_control.design import DesignError, DesignSettings, design
 from emps_control.friction_model import FrictionModelError, FrictionModelParams
 from emps_control.nodes.common import (
+    AUTOACTIVATE,
     LOOP_QOS,
     LOOP_READ_QOS,
     PARAMETER_ERRORS,
+    SERVICE_QOS,
+    STATE_QOS,
+    ManagedNode,
     Spec,
-    StampGuard,
     declare_parameters,
     listened,
     node_defaults,
     ns_of,
+    plant_run,
     quiet_on_shutdown,
     reliable_qos,
     run_node,
 )
 from emps_control.nodes.common import kv as _kv
+from emps_control.nodes.supervisor import (
+    FUTURE_WINDOW,
+    REJECT,
+    REPEAT,
+    RESET,
+    SampleSupervisor,
+    continuity_problem,
+    measurement_problem,
+    reference_problem,
+)
 from emps_control.reference import ReferenceSample
 from emps_control.scenario import Setup
 from emps_plant_sim.params import PlantParamError, load_plant_params
@@ -87,7 +111,10 @@ NODE_NAME = "controller"
 CONFIG = "controller"
 TRACE_QOS = reliable_qos(1000)   # controller_state: one status per sample, as LOOP_QOS
 SAFE_OUTPUT = ControllerOutput(0.0, 0.0, 0.0, 0.0, 0.0, "safe_stop")
-MAX_PENDING = 100   # unpaired measurements / references kept (older ones are dropped)
+# Unpaired measurements / references kept: the oldest measurements are dropped, the references
+# furthest ahead (the next samples' are the ones the loop waits for; a flood of spoofed
+# future ones must not push them out).
+MAX_PENDING = 100
 
 class ControllerNodeError(RuntimeError):
     """The node cannot start with these parameters; the message is meant for the user."""
@@ -124,11 +151,13 @@ PARAMETERS = {
     "lqe.disturbance_noise": _lqe("rate of change of the friction disturbance (N m/s)"),
     "lqe.tacho_noise": _lqe("tacho ripple and noise (rad/s)"),
     "lqe.encoder_noise": _lqe("encoder quantisation (m)"),
-    "friction_model.ms_pos_init": Spec("Initial break-away torque M_S+, >= 0; applies at the "
-                                       "next ~/reset_friction_model (N m)", 0.0, 10.0,
+    "friction_model.ms_pos_init": Spec("Initial break-away torque M_S+, >= 0, at most the "
+                                       "design model's motor torque; applies at the next "
+                                       "~/reset_friction_model (N m)", 0.0, 10.0,
                                        read_only=False),
-    "friction_model.ms_neg_init": Spec("Initial break-away torque M_S-, <= 0; applies at the "
-                                       "next ~/reset_friction_model (N m)", -10.0, 0.0,
+    "friction_model.ms_neg_init": Spec("Initial break-away torque M_S-, <= 0, at least minus "
+                                       "the design model's motor torque; applies at the next "
+                                       "~/reset_friction_model (N m)", -10.0, 0.0,
                                        read_only=False),
     "friction_model.deadband_counts": Spec("|position error| of at most this many encoder "
                                            "counts gives M_frs = 0 at standstill (counts)",
@@ -151,13 +180,17 @@ PARAMETERS = {
                                 1e-3, 100.0, read_only=False),
     "limits.max_acceleration": Spec("A reference acceleration beyond +- this is rejected "
                                     "(m/s^2)", 1e-3, 1.0e4, read_only=False),
+    "limits.max_jerk": Spec("A reference whose jerk (a1 - a0) / Ts is beyond +- this is "
+                            "rejected (m/s^3)", 1e-3, 1.0e7, read_only=False),
     "limits.max_prediction_samples": Spec(
         "Consecutive samples without a valid measurement that are bridged by prediction-only "
         "observer steps; after that the command is 0 V until a valid measurement returns "
         "(samples)", 0, 100000, read_only=False),
+    "autoactivate": AUTOACTIVATE,
     "resync.keep_adapted": Spec("Keep the adapted M_S+- when the plant resets or restarts "
                                 "(bool)", read_only=False),
 }
+BREAKAWAY = ("friction_model.ms_pos_init", "friction_model.ms_neg_init")
 # The node's own parameters (input checks, resync), not the controller design's.
 NODE_PARAMETERS = tuple(name for name in PARAMETERS if name.startswith(("limits.", "resync.")))
 
@@ -179,27 +212,30 @@ def _value(values, names, name: str, default_index: int) -> float | None:
     return None
 
 
-class ControllerNode(Node):
-    """Step the controller once per paired measurement and reference."""
+class ControllerNode(ManagedNode):
+    """Step the controller once per paired measurement and reference (while active)."""
+
+    configure_errors = (PlantParamError, DesignError, FrictionModelError, ValueError, OSError)
+    startup_error = ControllerNodeError
 
     def __init__(self, **kwargs):
         super().__init__(NODE_NAME, **kwargs)
-        self._declare_parameters()
+        self.model = self._declare_parameters()
         self._flat = {name: self.get_parameter(name).value for name in self._names}
-        model_file = self._flat.get("design_model_file") or None
-        try:
-            model = load_plant_params([model_file] if model_file else [])
-            self._setup = Setup(plant=model, model=model, controller=self._flat, reference={})
-            self.controller = self._setup.build_controller()
-        except (PlantParamError, DesignError, FrictionModelError, ValueError, OSError) as exc:
-            raise ControllerNodeError(str(exc)) from None
+        self.controller = None
+        self.friction_model = None
+        self._active = False
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.autoactivate()
+
+    # -- lifecycle --------------------------------------------------------------------------
+
+    def configure(self) -> None:
+        """Design the controller from the parameters; create the topics and services."""
+        self._setup = Setup(plant=self.model, model=self.model, controller=self._flat,
+                            reference={})
+        self.controller = self._setup.build_controller()
         self.friction_model = self.controller.friction_model
-        self._meas: dict = {}     # stamp ns -> (motor velocity, carriage position, stamp)
-        self._refs: dict = {}     # stamp ns -> ReferenceSample
-        self._last_meas_ns: int | None = None
-        self._last_step_ns: int | None = None
-        self._last_ref_ns: int | None = None
-        self._last_command: JointState | None = None
         self.samples = 0
         self.dropped = 0
         self.resets = 0
@@ -209,34 +245,82 @@ class ControllerNode(Node):
         self.predicted_samples = 0     # answered with a prediction-only step (bad measurement)
         self.missing_samples = 0       # never received (the plant held the last command)
         self.safe_stop_samples = 0     # answered with the safe output 0 V
-        self.safe_stop = False
-        self._bad_run = 0              # consecutive samples without a valid measurement
-        self._stamp_guard = StampGuard()
-        self._last_ref = None          # (stamp ns, ReferenceSample, next point or None)
-        self._next_ref = None
         self.period_ns = round(self.controller.design.sample_period * 1e9)
+        self._supervisor = SampleSupervisor(self.period_ns)
+        self._forget_loop()
 
         self._pub_command = self.create_publisher(JointState, "command", LOOP_QOS)
         self._pub_state = self.create_publisher(DiagnosticArray, "controller_state", TRACE_QOS)
         self.create_subscription(JointState, "measurement", self._on_measurement, LOOP_READ_QOS)
         self.create_subscription(JointTrajectory, "reference", self._on_reference, LOOP_READ_QOS)
-        self.create_service(SetBool, "~/set_enable", self._on_set_enable)
-        self.create_service(SetBool, "~/set_adapt", self._on_set_adapt)
-        self.create_service(Trigger, "~/reset_friction_model", self._on_reset_friction_model)
-        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.create_subscription(DiagnosticArray, "plant_state", self._on_plant_state, STATE_QOS)
+        self.create_service(SetBool, "~/set_enable", self._on_set_enable,
+                            qos_profile=SERVICE_QOS)
+        self.create_service(SetBool, "~/set_adapt", self._on_set_adapt,
+                            qos_profile=SERVICE_QOS)
+        self.create_service(Trigger, "~/reset_friction_model", self._on_reset_friction_model,
+                            qos_profile=SERVICE_QOS)
+
+    def activate(self) -> None:
+        """Command from now on; the first sample is joined as a running plant (resync)."""
+        self._forget_loop()
+        self._active = True
         d = self.controller.design
         self.get_logger().info(
             f"ready: compensation {self.controller.compensation}, Ts = {d.sample_period:g} s, "
             f"disturbance mode {d.disturbance_bandwidth_hz():.3g} Hz, design model "
-            f"{model_file or 'config/plant.yaml'}")
+            f"{self._flat.get('design_model_file') or 'config/plant.yaml'}")
+
+    def deactivate(self) -> None:
+        """Command nothing: the plant's watchdog commands zero torque."""
+        self._active = False
+        self._forget_loop()
+
+    def cleanup(self) -> None:
+        """Drop the design (configure builds it again from the parameters)."""
+        self.controller = self.friction_model = None
+
+    def _forget_loop(self) -> None:
+        """Drop what is pending and the last sample: the next one joins the loop afresh."""
+        run = getattr(self, "_supervisor", None) and self._supervisor.run
+        self._supervisor = SampleSupervisor(self.period_ns)
+        self._supervisor.run = run
+        self._meas: dict = {}     # stamp ns -> ((motor velocity, carriage position), stamp)
+        self._refs: dict = {}     # stamp ns -> (ReferenceSample, next point) or None: rejected
+        self._expect = None       # (stamp ns, (p, v, a)): what the last reference used gave
+        self._held_position = 0.0    # position of the last reference used (m)
+        self._last_step_ns: int | None = None
+        self._last_command: JointState | None = None
+        self.safe_stop = False
+        self._bad_run = 0              # consecutive samples without a valid measurement
 
     # -- parameters -------------------------------------------------------------------------
 
-    def _declare_parameters(self) -> None:
+    def _declare_parameters(self):
+        """Declare the parameters and return the design model.
+
+        The initial break-away torques are declared last: their range is the design model's
+        full motor torque (a static friction the motor cannot overcome is no friction model).
+        """
         defaults = node_defaults(CONFIG, NODE_NAME, PARAMETERS, ControllerNodeError)
-        self._names = [name for name in defaults if name not in NODE_PARAMETERS]
-        declare_parameters(self, defaults, PARAMETERS, Spec(f"see config/{CONFIG}.yaml"))
+        self._names = [name for name in defaults
+                       if name not in NODE_PARAMETERS and name != "autoactivate"]
+        fallback = Spec(f"see config/{CONFIG}.yaml")
+        declare_parameters(self, {k: v for k, v in defaults.items() if k not in BREAKAWAY},
+                           PARAMETERS, fallback)
+        model_file = self.get_parameter("design_model_file").value or None
+        try:
+            model = load_plant_params([model_file] if model_file else [])
+        except (PlantParamError, ValueError, OSError) as exc:
+            raise ControllerNodeError(str(exc)) from None
+        torque = model.max_motor_torque
+        specs = {"friction_model.ms_pos_init": dataclasses.replace(
+                     PARAMETERS["friction_model.ms_pos_init"], high=torque),
+                 "friction_model.ms_neg_init": dataclasses.replace(
+                     PARAMETERS["friction_model.ms_neg_init"], low=-torque)}
+        declare_parameters(self, {k: defaults[k] for k in BREAKAWAY}, specs, fallback)
         self._limits = {name: self.get_parameter(name).value for name in NODE_PARAMETERS}
+        return model
 
     def _check_limit(self, name: str, value) -> str:
         """Why ``value`` is bad for the node parameter ``name`` ('' if fine)."""
@@ -272,13 +356,17 @@ class ControllerNode(Node):
             if "disturbance_bandwidth_scale" in changed:
                 if not math.isfinite(flat["disturbance_bandwidth_scale"]):
                     raise DesignError("disturbance_bandwidth_scale must be finite")
-                new_design = design(self._setup.model, DesignSettings.from_dict(flat))
+                new_design = design(self.model, DesignSettings.from_dict(flat))
             if any(name.startswith("friction_model.") for name in changed):
                 new_fm = FrictionModelParams.from_dict(flat)
         except (ValueError, ArithmeticError, DesignError, FrictionModelError) as exc:
             return SetParametersResult(successful=False, reason=str(exc))
         except Exception as exc:  # a numerical failure of the redesign must not kill the node
             return SetParametersResult(successful=False, reason=f"{type(exc).__name__}: {exc}")
+        self._flat = flat
+        self._limits = limits
+        if self.controller is None:      # unconfigured: configure designs with these values
+            return SetParametersResult(successful=True)
         fm = self.friction_model
         if "compensation" in changed:
             self.controller.set_compensation(flat["compensation"])
@@ -291,57 +379,55 @@ class ControllerNode(Node):
         if new_fm is not None:
             fm.params = new_fm
             fm.enable, fm.adapt = new_fm.enable, new_fm.adapt
-        self._flat = flat
-        self._limits = limits
         return SetParametersResult(successful=True)
 
     # -- loop -------------------------------------------------------------------------------
 
     @quiet_on_shutdown
     def _on_measurement(self, msg: JointState) -> None:
-        ns = ns_of(msg.header.stamp)
-        verdict = self._check_stamp(ns)
-        if verdict:
-            self._reject("stamps", f"measurement stamp {ns * 1e-9:.9f} s {verdict}")
+        """Validate stamp and values first; only then reset, step or answer again."""
+        if not self._active:
             return
-        if self._last_meas_ns is not None and ns < self._last_meas_ns:
-            self._plant_reset(ns)
-        self._last_meas_ns = ns
-        if ns == self._last_step_ns:
-            # A re-offered sample (the plant's start-up handshake): the same answer again.
-            if self._last_command is not None:
-                self._pub_command.publish(self._last_command)
+        ns = ns_of(msg.header.stamp)
+        if ns % self.period_ns:
+            self._reject("stamps", f"measurement stamp {ns * 1e-9:.9f} s is not on the sample "
+                         f"grid ({self.period_ns} ns)")
             return
         values, problem = self._measurement_values(msg)
+        decision = self._supervisor.decide(ns, values is not None)
+        if decision.action == REJECT:
+            detail = f" (values: {problem})" if problem else ""
+            self._reject("stamps", f"measurement stamp {ns * 1e-9:.9f} s {decision.reason}"
+                         f"{detail}")
+            return
+        if decision.action == REPEAT:
+            # A re-offered sample (the plant's start-up handshake): the same answer again.
+            if ns == self._last_step_ns and self._last_command is not None:
+                self._pub_command.publish(self._last_command)
+            elif ns != self._last_step_ns and ns not in self._meas and values is not None:
+                self._meas[ns] = (values, msg.header.stamp)
+                self._try_step(ns)
+            return
+        if decision.action == RESET:
+            self._plant_reset(ns)
         if problem:
             self._reject("measurements", f"measurement at {ns * 1e-9:.6f} s: {problem}; "
                          "prediction-only observer step")
         self._meas[ns] = (values, msg.header.stamp)
         self._try_step(ns)
 
-    def _check_stamp(self, ns: int) -> str:
-        """'' if the stamp may be processed, else why not (from the past, far future, off grid).
-
-        Off the grid is checked here (the reference generator rounds to the sample instead);
-        past and future follow :class:`~emps_control.nodes.common.StampGuard` against the last
-        accepted measurement stamp.
-        """
-        if ns % self.period_ns:
-            return f"is not on the sample grid ({self.period_ns} ns)"
-        return self._stamp_guard.problem(ns, self._last_meas_ns)
+    @quiet_on_shutdown
+    def _on_plant_state(self, msg: DiagnosticArray) -> None:
+        self._supervisor.plant_state(plant_run(msg))
 
     def _measurement_values(self, msg: JointState) -> tuple[tuple | None, str]:
         """((motor velocity, carriage position), '') or (None, what is wrong)."""
+        problem = measurement_problem(msg.name, msg.position, msg.velocity)
+        if problem:
+            return None, problem
         names = list(msg.name)
-        if "motor" not in names or "carriage" not in names:
-            return None, f"joint names {names} lack 'motor' / 'carriage'"
-        if len(msg.velocity) != len(names) or len(msg.position) != len(names):
-            return None, (f"{len(msg.position)} position(s), {len(msg.velocity)} velocity(ies) "
-                          f"for {len(names)} name(s)")
         velocity = msg.velocity[names.index("motor")]
         position = msg.position[names.index("carriage")]
-        if not (math.isfinite(velocity) and math.isfinite(position)):
-            return None, f"motor velocity {velocity!r}, carriage position {position!r}"
         limits = self._limits
         if abs(position) > limits["limits.measured_position"]:
             return None, (f"carriage position {position!r} m beyond "
@@ -360,110 +446,116 @@ class ControllerNode(Node):
 
     @quiet_on_shutdown
     def _on_reference(self, msg: JointTrajectory) -> None:
+        """Keep the reference of a sample still to come; a rejected one replaces nothing.
+
+        A reference for the sample just stepped is a repeat (the generator answering a
+        re-offered sample): ignored; one for an earlier sample is stale: rejected. One more
+        than ``FUTURE_WINDOW`` ahead of the last measurement is rejected, so that a flood of
+        them cannot push the real ones out.
+        """
+        if not self._active:
+            return
         ns = ns_of(msg.header.stamp)
         if self._last_step_ns is not None and ns <= self._last_step_ns:
-            return          # a repeated reference of a sample already stepped
-        if self._last_ref_ns is not None and ns <= self._last_ref_ns:
-            # The generator publishes in stamp order, one sample ahead: a stamp not after the
-            # last one starts a new run (plant reset) or repeats a sample, so what is pending
-            # from here on belongs to the old run.
-            for old in [s for s in self._refs if s >= ns]:
-                del self._refs[old]
-        self._last_ref_ns = ns
-        ref = self._parse_reference(msg)
-        if ref is None:
-            ref = self._substitute_reference(ns)
-        else:
-            self._last_ref = (ns, ref, self._next_ref)
-        self._refs[ns] = ref
+            if ns < self._last_step_ns:
+                self._reject("references", f"reference at {ns * 1e-9:.6f} s: stale (sample "
+                             f"{self._last_step_ns * 1e-9:.6f} s already stepped)")
+            return
+        last = self._supervisor.last
+        if last is not None and ns - last > FUTURE_WINDOW * 1e9:
+            self._reject("references", f"reference at {ns * 1e-9:.6f} s: "
+                         f"{(ns - last) * 1e-9:.6f} s after the last measurement")
+            return
+        parsed = self._parse_reference(msg, self._expected(ns))
+        if parsed is not None:
+            self._refs[ns] = parsed
+        elif ns not in self._refs:
+            self._refs[ns] = None         # the substitute is chosen when the sample steps
         self._try_step(ns)
 
-    def _substitute_reference(self, ns: int) -> ReferenceSample:
-        """Return a reference for a sample whose reference was invalid: no NaN, no jump.
+    def _expected(self, ns: int) -> tuple | None:
+        """(p, v, a) that the reference used for the sample before gave for ``ns``, or None."""
+        expect = self._expect
+        return expect[1] if expect is not None and expect[0] == ns else None
 
-        The previous message's second point (the profile at this sample, jerk 0) if that
-        message was for the sample before, else the last valid position at rest.
+    def _reference_for(self, ns: int, entry) -> ReferenceSample:
+        """Return the reference to step ``ns`` with; remember what it gives for the next one.
+
+        The kept reference if it goes on from the one before (checked again here: it may
+        have arrived before that one was used), else a substitute: what the one before gave
+        for this sample (jerk 0), or the last position at rest. Only a substitute at rest
+        gives the next sample something to be checked against: a spoofed reference never
+        moves a carriage at rest, a restarted generator's is refused until a plant reset.
         """
-        if self._last_ref is None:
-            return ReferenceSample(0.0, 0.0, 0.0, 0.0)
-        last_ns, last, following = self._last_ref
-        if ns - last_ns == self.period_ns and following is not None:
-            ref = ReferenceSample(following[0], following[1], following[2], 0.0)
+        expected = self._expected(ns)
+        if entry is not None and expected is not None:
+            problem = continuity_problem(entry[0][:3], expected)
+            if problem:
+                self._reject("references", f"reference at {ns * 1e-9:.6f} s: {problem}; "
+                             "using the predicted / held reference")
+                entry = None
+        if entry is not None:
+            ref, following = entry
         else:
-            ref = ReferenceSample(last.position, 0.0, 0.0, 0.0)
-        self._last_ref = (ns, ref, None)
+            if expected is not None:
+                ref = ReferenceSample(*expected, 0.0)
+            else:
+                ref = ReferenceSample(self._held_position, 0.0, 0.0, 0.0)
+            at_rest = ref.velocity == 0.0 and ref.acceleration == 0.0
+            following = (ref.position, 0.0, 0.0) if at_rest else None
+        self._expect = (ns + self.period_ns, following) if following is not None else None
+        self._held_position = ref.position
         return ref
 
-    def _parse_reference(self, msg: JointTrajectory) -> ReferenceSample | None:
-        """Return the reference of the stamp (jerk rebuilt as (a1 - a0) / Ts), None if bad."""
-        names = list(msg.joint_names)
-        index = names.index("carriage") if "carriage" in names else None
-        problem = "" if index is not None else f"joint names {names} lack 'carriage'"
-        ref = None
-        self._next_ref = None
-        try:
-            if index is not None:
-                p0 = msg.points[0]
-                a0 = p0.accelerations[index]
-                jerk = 0.0
-                if len(msg.points) > 1:
-                    p1 = msg.points[1]
-                    dt_ns = ns_of(p1.time_from_start) - ns_of(p0.time_from_start)
-                    jerk = (p1.accelerations[index] - a0) / (dt_ns / 1e9)
-                    self._next_ref = (float(p1.positions[index]), float(p1.velocities[index]),
-                                      float(p1.accelerations[index]))
-                ref = ReferenceSample(float(p0.positions[index]), float(p0.velocities[index]),
-                                      float(a0), float(jerk))
-        except (IndexError, ZeroDivisionError):
-            problem = "need two points with positions, velocities, accelerations of 'carriage'"
-        limits = self._limits
-        if ref is not None:
-            values = list(ref) + list(self._next_ref or ())
-            if not all(math.isfinite(v) for v in values):
-                problem = f"non-finite values {values}"
-            elif abs(ref.position) > limits["limits.travel"]:
-                problem = (f"position {ref.position!r} m beyond the travel "
-                           f"+-{limits['limits.travel']:g} m")
-            elif abs(ref.velocity) > limits["limits.max_velocity"]:
-                problem = (f"velocity {ref.velocity!r} m/s beyond "
-                           f"+-{limits['limits.max_velocity']:g} m/s")
-            elif abs(ref.acceleration) > limits["limits.max_acceleration"]:
-                problem = (f"acceleration {ref.acceleration!r} m/s^2 beyond "
-                           f"+-{limits['limits.max_acceleration']:g} m/s^2")
+    def _parse_reference(self, msg: JointTrajectory, expected) -> tuple | None:
+        """Return (reference of the stamp, next point), or None (counted) if it is bad.
+
+        See :func:`~emps_control.nodes.supervisor.reference_problem`; the jerk is rebuilt as
+        (a1 - a0) / Ts.
+        """
+        ns = ns_of(msg.header.stamp)
+        problem = reference_problem(msg, self.period_ns, self._limits, expected)
         if problem:
-            self._next_ref = None
-            self._reject("references", f"reference at {ns_of(msg.header.stamp) * 1e-9:.6f} s: "
-                         f"{problem}; using the predicted / held reference")
+            self._reject("references", f"reference at {ns * 1e-9:.6f} s: {problem}; using "
+                         "the predicted / held reference")
             return None
-        return ref
+        index = list(msg.joint_names).index("carriage")
+        p0, p1 = msg.points[0], msg.points[1]
+        a0, a1 = p0.accelerations[index], p1.accelerations[index]
+        ref = ReferenceSample(float(p0.positions[index]), float(p0.velocities[index]),
+                              float(a0), float((a1 - a0) / (self.period_ns * 1e-9)))
+        return ref, (float(p1.positions[index]), float(p1.velocities[index]), float(a1))
 
     def _plant_reset(self, ns: int) -> None:
-        """Start over: the measurement stamp went back, a new plant run begins at ``ns``."""
+        """Start over: a new plant run begins at ``ns`` (see :class:`SampleSupervisor`)."""
         self.resets += 1
         keep = bool(self._limits["resync.keep_adapted"])
         self.controller.reset(keep_adapted=keep)
+        # What is pending belongs to the old run (the new run's references come after its
+        # first measurement, or again when the plant re-offers it).
         self._meas.clear()
-        # The references pending stay: the new run's are already here or on their way, and
-        # those of the old run go when the first of the new run arrives (see _on_reference).
+        self._refs.clear()
+        self._expect = None
         self._last_step_ns = None
         self._last_command = None
-        self._last_ref = None
         self._bad_run = 0
         self.safe_stop = False
         self.get_logger().info(
-            f"measurement time went back to {ns * 1e-9:.6f} s (plant reset, restart or clock "
-            f"jump): observer and friction filter reset, adapted M_S+- "
+            f"new plant run at {ns * 1e-9:.6f} s (a reset or restart the plant announced, or a "
+            f"confirmed clock jump back): observer and friction filter reset, adapted M_S+- "
             f"{'kept' if keep else 'back to their initial values'}")
 
     def _try_step(self, ns: int) -> None:
         if ns not in self._meas or ns not in self._refs:
-            for pending in (self._meas, self._refs):
-                while len(pending) > MAX_PENDING:
-                    del pending[min(pending)]
-                    self.dropped += 1
+            while len(self._meas) > MAX_PENDING:
+                del self._meas[min(self._meas)]
+                self.dropped += 1
+            while len(self._refs) > MAX_PENDING:
+                del self._refs[max(self._refs)]
+                self.dropped += 1
             return
         values, stamp = self._meas.pop(ns)
-        ref = self._refs.pop(ns)
+        entry = self._refs.pop(ns)
         for pending in (self._meas, self._refs):
             for old in [s for s in pending if s < ns]:
                 del pending[old]
@@ -472,6 +564,7 @@ class ControllerNode(Node):
             self.dropped += 1
             return
         previous, self._last_step_ns = self._last_step_ns, ns
+        ref = self._reference_for(ns, entry)
         limit = int(self._limits["limits.max_prediction_samples"])
         keep = bool(self._limits["resync.keep_adapted"])
         controller = self.controller
@@ -564,7 +657,15 @@ class ControllerNode(Node):
 
     # -- services ---------------------------------------------------------------------------
 
+    def _unconfigured(self, response):
+        """Refuse a service call that arrives after cleanup or shutdown."""
+        response.success = False
+        response.message = "unconfigured: `ros2 lifecycle set controller configure` first"
+        return response
+
     def _set_flag(self, name: str, value: bool, response):
+        if self.friction_model is None:
+            return self._unconfigured(response)
         key = f"friction_model.{name}"
         before = bool(getattr(self.friction_model, name))
         if name == "adapt" and value and not self.friction_model.enable:
@@ -589,6 +690,8 @@ class ControllerNode(Node):
 
     def _on_reset_friction_model(self, request: Trigger.Request, response: Trigger.Response):
         fm = self.friction_model
+        if fm is None:
+            return self._unconfigured(response)
         before = (fm.ms_pos, fm.ms_neg)
         fm.reset(keep_adapted=False)
         response.success = True
