@@ -23,7 +23,8 @@ samples missing at the start.
 One more run shows adaptation: ``--adapt-cycles`` back-and-forth reversal motions in a row
 with ``injected`` compensation, adaptation switched on (and off at the end) through the
 controller's ``~/set_adapt`` service; ``M_S+`` / ``M_S-`` from ``controller_state`` in the bag
-are printed per cycle and plotted (``adaptation.png``).
+are printed per cycle and plotted (``adaptation.png``), beside the same cycles run offline in a
+row, each started at the sample the ROS run started it at.
 
 Progress goes to stderr, the metrics table to stdout. Exit code 0 on success, 1 when a run
 fails, 2 on bad arguments or configuration, 130 on Ctrl-C (all nodes stopped, bags finalised).
@@ -44,9 +45,11 @@ import time
 import numpy as np
 
 from . import compensation, launching
+from . import scenario as offline
 from .bag import read_bag
 from .config import config_file, load_config
-from .evaluate import adapt, format_table
+from .evaluate import format_table
+from .reference import StartedProfile
 from .scenario import DISTURBANCE_FORCE, DISTURBANCE_TIME, SCENARIOS, Setup, metrics
 
 DEMO_SCENARIOS = ("reversal", "disturbance")
@@ -138,12 +141,16 @@ class Driver:
         from diagnostic_msgs.msg import DiagnosticArray
 
         self.profile_state = ""
+        self.profile_start_time = None      # s of sim time, of the profile now running
         self.node.create_subscription(DiagnosticArray, "profile_state", self._on_profile_state,
                                       latched)
         self._clients = {}
 
     def _on_profile_state(self, msg) -> None:
-        self.profile_state = _diagnostic_values(msg).get("state", "")
+        values = _diagnostic_values(msg)
+        self.profile_state = values.get("state", "")
+        if "start_time" in values:
+            self.profile_start_time = float(values["start_time"])
 
     def _on_measurement(self, msg) -> None:
         self.last_stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
@@ -525,9 +532,10 @@ class Demo:
             for cycle in range(1, cycles + 1):
                 self.driver.trigger("/reference_generator/start")
                 run.wait_profile("running", timeout)
+                start = self.driver.profile_start_time
                 run.wait_profile("done", timeout)
                 end = self.driver.last_stamp_ns * 1e-9
-                per_cycle.append({"cycle": cycle, "end_time_s": end})
+                per_cycle.append({"cycle": cycle, "start_time_s": start, "end_time_s": end})
                 _log(f"{name}: cycle {cycle}/{cycles} done at t = {end:.3f} s")
             message = self.driver.set_bool("/controller/set_adapt", False)
             _log(f"{name}: set_adapt false: {message}")
@@ -542,9 +550,14 @@ class Demo:
             entry["ms_neg_nm"] = float(series["ms_neg"][before][-1]) if before.any() else None
         initial = (float(series["ms_pos"][0]), float(series["ms_neg"][0])) if series["time"].size \
             else (None, None)
-        # The same learning offline (evaluate.adapt: each cycle from rest), for comparison.
+        # The same learning offline: the cycles in a row on one plant, each started at the
+        # sample the reference generator started it at in the ROS run (the rest between them
+        # depends on the service calls' timing and changes where the carriage sticks).
         learner = self.setup.build_controller(ADAPT_MODE)
-        adapt(self.setup, learner, cycles)
+        learner.friction_model.adapt = True
+        starts = [entry["start_time_s"] for entry in per_cycle]
+        offline.run(self.setup.plant, learner, StartedProfile(profile, starts),
+                     duration=per_cycle[-1]["end_time_s"])
         result = {"mode": ADAPT_MODE, "cycles": cycles, "bag": str(bag_dir),
                   "initial_ms_pos_nm": initial[0], "initial_ms_neg_nm": initial[1],
                   "per_cycle": per_cycle,
@@ -657,7 +670,7 @@ def main(argv=None) -> int:
             for entry in adaptation["per_cycle"]:
                 print(f"  after cycle {entry['cycle']}: {entry['ms_pos_nm'] * 1e3:.3f} / "
                       f"{entry['ms_neg_nm'] * 1e3:.3f}")
-            print(f"  offline (emps_evaluate --adapt-cycles {adaptation['cycles']}): "
+            print(f"  offline (the same {adaptation['cycles']} cycles in a row): "
                   f"{adaptation['offline_ms_pos_nm'] * 1e3:.3f} / "
                   f"{adaptation['offline_ms_neg_nm'] * 1e3:.3f}")
         if not args.no_plots:

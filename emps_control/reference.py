@@ -390,3 +390,22 @@ def check_drive_limits(profile: Profile, max_acceleration: float) -> None:
             "peak_acceleration or the load",
             profile.peak_acceleration,
         )
+
+
+class StartedProfile:
+    """A profile run again from each of ``starts`` (s), holding in between.
+
+    As the reference generator does when ``~/start`` is called repeatedly; before the first
+    start it holds the profile's start state.
+    """
+
+    def __init__(self, profile: Profile, starts):
+        self.profile = profile
+        self.starts = sorted(float(t) for t in starts)
+        self.sample_period = profile.sample_period
+        self.duration = (self.starts[-1] if self.starts else 0.0) + profile.duration
+
+    def sample(self, t: float) -> ReferenceSample:
+        """Return the reference at ``t``: the profile since the last start at or before it."""
+        index = bisect.bisect_right(self.starts, t + 1e-12) - 1
+        return self.profile.sample(t - self.starts[index] if index >= 0 else -1.0)
