@@ -167,7 +167,12 @@ def declare_parameters(node, defaults: dict, specs: dict, fallback: Spec) -> Non
     as people type it (``-p x:=1``, ``x: 1`` in a ``--params-file``, ``ros2 param set N x 1``),
     is taken as that double, then range-checked like any other value.
     """
-    doubles = set()
+    # One pre-set callback per node: rclpy hands each registered one the original list and
+    # concatenates their results, so a second callback would add the unconverted value again.
+    doubles = getattr(node, "_emps_double_parameters", None)
+    first_call = doubles is None
+    if first_call:
+        doubles = node._emps_double_parameters = set()
     # rclpy keeps the command line's and the files' values in _parameter_overrides and has no
     # public way to retype one before declare_parameter rejects it as the wrong type.
     overrides = getattr(node, "_parameter_overrides", {})
@@ -191,8 +196,9 @@ def declare_parameters(node, defaults: dict, specs: dict, fallback: Spec) -> Non
                 descriptor.floating_point_range = [FloatingPointRange(
                     from_value=float(spec.low), to_value=float(spec.high), step=0.0)]
         node.declare_parameter(name, default, descriptor)
-    node.add_pre_set_parameters_callback(
-        lambda parameters: [_as_double(p) if p.name in doubles else p for p in parameters])
+    if first_call:
+        node.add_pre_set_parameters_callback(
+            lambda parameters: [_as_double(p) if p.name in doubles else p for p in parameters])
 
 
 AUTOACTIVATE = Spec("Configure and activate at start, so that `ros2 run` and the launch file "
