@@ -165,10 +165,14 @@ def test_bags_hold_every_sample(demo_run):
 
         run_stamps = [k * period_ns for k in range(samples)]
         # Every sample of the run once and in order on each loop topic: measurement = reference
-        # = command = ground truth = controller state = the run's number of samples.
+        # = command = ground truth = controller state = the run's number of samples. Only the
+        # start-up handshake repeats one: the plant offers sample 0 again every 0.1 s until it
+        # is answered, and the lossless recorder keeps each offer.
         for topic in ("/measurement", "/reference", "/command", "/ground_truth",
                       "/controller_state"):
             inside = [s for s in stamps(topic) if s < samples * period_ns]
+            while len(inside) > 1 and inside[0] == inside[1] == 0:
+                inside.pop(0)
             assert inside == run_stamps, (topic, len(inside), samples)
         # After the run the plant is stopped while it publishes: the tail may differ by one
         # message (a message in flight when its publisher exits), never more.
