@@ -42,6 +42,7 @@ _LQE_KEYS = ("motor_torque_noise", "load_torque_noise", "disturbance_noise", "ta
 # Observer state: the plant's five states, the disturbance x_d and the previous command.
 STATES = 7
 DISTURBANCE, PREVIOUS_COMMAND = 5, 6
+FEEDBACK_STATES = [0, 1, 2, 3, 4, PREVIOUS_COMMAND]   # what the LQR weighs and feeds back
 
 
 class DesignError(ValueError):
@@ -213,9 +214,9 @@ def design(params: PlantParams, settings: DesignSettings) -> Design:
     phi[:n + 1, PREVIOUS_COMMAND] = gamma_prev[:, 0]
     gamma = np.concatenate([gamma_now[:, 0], [1.0]])
     c = np.hstack([c6, np.zeros((2, 1))])
-    plant_rows = [0, 1, 2, 3, 4, PREVIOUS_COMMAND]
 
-    k_lqr = _lqr_gain(phi[np.ix_(plant_rows, plant_rows)], gamma[plant_rows], settings, model)
+    rows = FEEDBACK_STATES
+    k_lqr = _lqr_gain(phi[np.ix_(rows, rows)], gamma[rows], settings, model)
     k_p, k_u = k_lqr[:n], float(k_lqr[n])
 
     # Steady state under a constant unit disturbance torque with zero position error; the

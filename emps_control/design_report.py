@@ -16,10 +16,8 @@ import sys
 import numpy as np
 
 from . import margins as mg
-from .design import DISTURBANCE, PREVIOUS_COMMAND, Design, DesignError, DesignSettings, design
+from .design import DISTURBANCE, FEEDBACK_STATES, Design, DesignError, DesignSettings, design
 from .scenario import Setup
-
-FEEDBACK_STATES = [0, 1, 2, 3, 4, PREVIOUS_COMMAND]
 
 
 def _poles(z: np.ndarray, sample_period: float) -> list[dict]:

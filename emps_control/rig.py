@@ -74,7 +74,7 @@ from . import compensation as comp
 from . import identify
 from .config import load_config, load_params
 from .controller import Controller
-from .design import PREVIOUS_COMMAND, Design, DesignSettings, design, kalman_gain, participation
+from .design import FEEDBACK_STATES, Design, DesignSettings, design, kalman_gain, participation
 from .friction_model import FrictionModel, FrictionModelParams
 from .reference import ReferenceSample
 
@@ -693,9 +693,9 @@ def lqg_metrics(data: RigData, run: dict) -> dict:
 def lqg_table(rig: RigParams, data: RigData, flat: dict, modes=comp.NAMES) -> dict:
     """Tracking errors of our LQG with each compensation mode on the simulated rig."""
     d = lqg_design(rig, flat)
-    plant = [0, 1, 2, 3, 4, PREVIOUS_COMMAND]   # the state feedback's states
-    closed = np.linalg.eigvals(d.Phi[np.ix_(plant, plant)]
-                               - np.outer(d.Gamma[plant], d.feedback[plant]))
+    rows = FEEDBACK_STATES
+    closed = np.linalg.eigvals(d.Phi[np.ix_(rows, rows)] - np.outer(d.Gamma[rows],
+                                                                    d.feedback[rows]))
     slow = closed[np.abs(closed) > 1e-3]
     runs = {mode: run_lqg(rig, data, d, flat, mode) for mode in modes}
     return {
