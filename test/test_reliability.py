@@ -661,12 +661,15 @@ def test_managed_nodes_step_and_command_only_while_active(nodes, ros_node, spin_
 
 @pytest.mark.ros
 @pytest.mark.slow
-@pytest.mark.skipif(not (BIN / "ros2").exists(),
-                    reason="the real ros2 CLI is not installed: ../shared/ros2_tools/install.sh "
-                           ".venv/bin/python")
 def test_managed_nodes_with_the_real_ros2_lifecycle_cli(nodes, ros_node, spin_until):
     """``ros2 lifecycle nodes/get/set`` (ros2cli jazzy) drive plant_sim and the controller."""
     import subprocess
+
+    import ros2_cli
+
+    # Installs ../shared/ros2_tools into the venv when the test runs (on a fresh clone it is
+    # not there yet at collection), or skips with the reason where that folder is absent.
+    ros2_cli.install_tools()
 
     from sensor_msgs.msg import JointState
 
