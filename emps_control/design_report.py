@@ -40,14 +40,23 @@ def observer_poles(d: Design, augmented: bool) -> np.ndarray:
     return np.linalg.eigvals(phi @ (np.eye(n) - gain @ c))
 
 
-def report(setup: Setup) -> dict:
-    """Everything the report prints, as a JSON-ready dict."""
+def analyse(setup: Setup):
+    """Return the design, the plant's delay at its sample period and the plant ``u -> y``.
+
+    The plant keeps its delay in samples at the controller's period, as ``scenario.run`` does.
+    """
     d = design(setup.model, DesignSettings.from_dict(setup.controller))
+    ts = d.sample_period
+    delay = setup.plant.command_delay * ts / setup.plant.sample_period
+    return d, delay, mg.plant_system(setup.plant, ts, delay)
+
+
+def report(setup: Setup, analysis=None) -> dict:
+    """Everything the report prints, as a JSON-ready dict (``analysis``: from :func:`analyse`)."""
+    d, delay, nominal = analysis or analyse(setup)
     plant, ts = setup.plant, d.sample_period
-    delay = plant.command_delay * ts / plant.sample_period
     closed = (d.Phi[np.ix_(FEEDBACK_STATES, FEEDBACK_STATES)]
               - np.outer(d.Gamma[FEEDBACK_STATES], d.feedback[FEEDBACK_STATES]))
-    nominal = mg.plant_system(plant, ts, delay)
     structures = {}
     for name in mg.STRUCTURES:
         augmented = name == mg.STRUCTURES[0]
@@ -122,7 +131,8 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     try:
         setup = Setup.load(args.params, args.plant_params)
-        result = report(setup)
+        analysis = analyse(setup)
+        result = report(setup, analysis)
     except (ValueError, OSError, DesignError) as err:
         print(f"emps_design_report: {err}", file=sys.stderr)
         return 2
@@ -132,7 +142,7 @@ def main(argv=None) -> int:
             json.dump(result, handle, indent=2)
     if args.plots:
         from .plots import write_loop_plots
-        for path in write_loop_plots(setup, args.plots):
+        for path in write_loop_plots(analysis[0], analysis[2], args.plots):
             print(f"wrote {path}", file=sys.stderr)
     return 0
 

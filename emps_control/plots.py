@@ -72,20 +72,18 @@ def write_evaluation_plots(traces: dict, folder: str) -> list[str]:
     return written
 
 
-def write_loop_plots(setup, folder: str) -> list[str]:
-    """Bode of the loop at the plant input, |S| and |T|, Nyquist; both observer structures."""
+def write_loop_plots(d, plant, folder: str) -> list[str]:
+    """Bode of the loop at the plant input, |S| and |T|, Nyquist; both observer structures.
+
+    ``d`` is the design, ``plant`` the plant ``u -> y`` (``design_report.analyse``).
+    """
     import control
     import numpy as np
 
     from . import margins as mg
-    from .design import DesignSettings, design
 
     os.makedirs(folder, exist_ok=True)
-    d = design(setup.model, DesignSettings.from_dict(setup.controller))
-    ts = d.sample_period
-    plant = mg.plant_system(setup.plant, ts, setup.plant.command_delay * ts
-                            / setup.plant.sample_period)
-    omega = mg.frequency_grid(ts)
+    omega = mg.frequency_grid(d.sample_period)
     hz = omega / (2 * np.pi)
     loops = {name: control.frequency_response(
         mg.loop_at_input(d, name == mg.STRUCTURES[0], plant), omega).complex
