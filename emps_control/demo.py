@@ -144,6 +144,10 @@ class Driver:
         self.profile_start_time = None      # s of sim time, of the profile now running
         self.node.create_subscription(DiagnosticArray, "profile_state", self._on_profile_state,
                                       latched)
+        self.plant_state: dict[str, str] = {}
+        self.node.create_subscription(
+            DiagnosticArray, "plant_state",
+            lambda msg: setattr(self, "plant_state", _diagnostic_values(msg)), latched)
         self._clients = {}
 
     def _on_profile_state(self, msg) -> None:
@@ -202,6 +206,20 @@ class Driver:
             raise DemoError(f"{name}({value}): {response.message}")
         return response.message
 
+    def unmatched_by_plant(self) -> list[str]:
+        """Return the plant's writers that have matched fewer readers than the graph shows here.
+
+        The graph here can be ahead of the plant's own matching (discovery is not symmetric):
+        a sample the plant sends before it has matched the recorder never reaches the bag.
+        """
+        late = []
+        for topic in PLANT_WRITERS:
+            matched = self.plant_state.get(f"{topic.rsplit('/', 1)[-1]}_readers")
+            seen = self.node.count_subscribers(topic)
+            if matched is None or int(matched) < seen:
+                late.append(f"{topic} (plant: {matched} of {seen} readers)")
+        return late
+
     def node_names(self, topic: str, kind: str) -> set[str]:
         """Names of the nodes publishing (``kind`` 'pub') or subscribing ('sub') to ``topic``."""
         infos = (self.node.get_publishers_info_by_topic(topic) if kind == "pub"
@@ -217,6 +235,8 @@ class Driver:
             self._rclpy.try_shutdown(context=self.context)
 
 
+# The plant's writers whose matched readers plant_state reports.
+PLANT_WRITERS = ("/measurement", "/ground_truth", "/clock")
 # Which nodes must be on which end of each topic before the plant may start.
 LOOP_MATCHES = (
     ("/measurement", "pub", {"plant_sim"}),
@@ -239,6 +259,7 @@ class Run:
         self.group, self.driver, self.name = group, driver, name
         self.bag_dir = bag_dir
         self.processes = {}
+        driver.plant_state = {}      # the last run's plant is gone; this one's state comes
         overrides = node_overrides(scenario, mode, bag_dir)
         for node, params in (extra or {}).items():
             overrides[node].update(params)
@@ -254,7 +275,11 @@ class Run:
                                 f"{process.log_text()[-3000:]}")
 
     def wait_ready(self, timeout: float = READY_TIMEOUT) -> None:
-        """Wait until every loop topic is matched and the recorder records all its topics."""
+        """Wait until every loop topic is matched and the recorder records all its topics.
+
+        Matched as the graph shows it, and, for the plant's writers, as the plant reports it
+        (``Driver.unmatched_by_plant``).
+        """
         deadline = time.monotonic() + timeout
         recorder = self.processes["recorder"]
         while True:
@@ -264,7 +289,9 @@ class Run:
                        if not need <= (have := self.driver.node_names(topic, kind))]
             recording = "all topics found" in recorder.log_text()
             if not missing and recording:
-                break
+                missing = self.driver.unmatched_by_plant()
+                if not missing:
+                    break
             if time.monotonic() > deadline:
                 raise DemoError(f"{self.name}: nodes not ready after {timeout:g} s "
                                 f"(missing {'; '.join(missing) or 'recorder topics'})\n"

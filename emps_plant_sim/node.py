@@ -56,8 +56,14 @@ A lifecycle node (:class:`~emps_control.nodes.common.ManagedNode`): configure bu
 simulator at rest and the endpoints, activate lets it step, deactivate stops stepping and holds
 0 V (zero torque), cleanup destroys the endpoints; ``autoactivate`` (default true) does
 configure and activate at start. Active, the plant advances only when started: with
-``autostart`` (default true) as soon as the loop is closed (a ``command`` publisher and a
-``measurement`` subscriber are matched; in ``realtime`` at once), else on ``~/start``.
+``autostart`` (default true) as soon as a ``command`` publisher and a ``measurement``
+subscriber are matched, else on ``~/start``. Started, in both modes, the plant offers sample 0
+(every 0.1 s) until a command answers it; only then does its clock run (realtime: the timer
+ticks from then on). DDS matching is not symmetric and under load one side has lagged the
+other by seconds: a realtime plant that ticked at once ran up to 2.7 s open loop. ``plant_state``
+reports the readers each writer has matched (``measurement_readers``, ``ground_truth_readers``,
+``clock_readers``), published at once when they change: a recorder is matched by the plant
+itself, not only in the graph, before a run is started for it (``emps_demo`` waits for it).
 ``~/reset`` puts the plant back to rest at sample 0 (``/clock`` restarts at 0, the counters
 too) and announces the new run: ``plant_state`` carries ``run``,
 an id new at every start and reset, published before the run's first sample; downstream
@@ -111,6 +117,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
+from rclpy.event_handler import PublisherEventCallbacks
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
@@ -352,10 +359,16 @@ class PlantSimNode(ManagedNode):
         self.running = False
         self._reset_counters()
         get = self.get_parameter
-        self._pub_measurement = self.create_publisher(JointState, "measurement", LOOP_QOS)
-        self._pub_truth = self.create_publisher(JointState, "ground_truth", TRACE_QOS)
+        # A change in the matched readers is published at once: whoever starts the plant can
+        # see from plant_state that the plant itself (not only the graph) has matched a recorder.
+        matched = PublisherEventCallbacks(matched=self._on_matched)
         self._pub_state = self.create_publisher(DiagnosticArray, "plant_state", STATE_QOS)
-        self._pub_clock = (self.create_publisher(ClockMsg, "/clock", CLOCK_QOS)
+        self._pub_measurement = self.create_publisher(JointState, "measurement", LOOP_QOS,
+                                                      event_callbacks=matched)
+        self._pub_truth = self.create_publisher(JointState, "ground_truth", TRACE_QOS,
+                                                event_callbacks=matched)
+        self._pub_clock = (self.create_publisher(ClockMsg, "/clock", CLOCK_QOS,
+                                                 event_callbacks=matched)
                            if get("publish_clock").value else None)
         self._sub_command = self.create_subscription(JointState, "command", self._on_command,
                                                      LOOP_READ_QOS)
@@ -367,15 +380,12 @@ class PlantSimNode(ManagedNode):
         self._publish_state()
 
     def activate(self) -> None:
-        """Step: at once (realtime), once the loop is closed (lockstep), or on ~/start."""
+        """Step once the loop is matched (autostart) or on ~/start."""
         self._active = True
         get = self.get_parameter
         if get("autostart").value:
-            if self.timing_mode == "realtime":
-                self._start()
-            else:
-                self._autostart_timer = self.create_timer(AUTOSTART_POLL, self._try_autostart,
-                                                          clock=self._steady)
+            self._autostart_timer = self.create_timer(AUTOSTART_POLL, self._try_autostart,
+                                                      clock=self._steady)
         self._publish_state()
         self.get_logger().info(
             f"ready: {self.timing_mode}, Ts = {self.params.sample_period:g} s, "
@@ -574,17 +584,39 @@ class PlantSimNode(ManagedNode):
     def _start(self) -> None:
         self.running = True
         self.watchdog = "ok"
-        self._rate_mark = (time.monotonic(), self.sim.samples)
-        self._last_command_wall = time.monotonic()
         self._publish_state()        # the run id before the run's first sample
+        self._offer_first_sample()
+        self.get_logger().info(f"started at sample {self.sim.samples} ({self.timing_mode})")
+
+    def _offer_first_sample(self) -> None:
+        """Start-up handshake, both modes: offer the run's first sample until it is answered.
+
+        DDS discovery is not symmetric: under load one side of a match (a reader learning of
+        a writer, or the writer of the reader) came up to 2.7 s after the other (measured).
+        The sample clock therefore runs only from the first answer, in realtime too; until
+        then nothing is held but 0 V. See :meth:`_close_loop`.
+        """
+        if self._ticker is not None:
+            self.destroy_timer(self._ticker)
+            self._ticker = None
+        faulthandler.cancel_dump_traceback_later()
+        self._stall_armed = -math.inf
+        self._rate_mark = (time.monotonic(), self.sim.samples)
         self._publish_sample(reoffer=True)
+        self._arm_watchdog(self._watchdog_period())
+
+    def _close_loop(self) -> None:
+        """Run the clock from the first answer: lockstep per command, realtime on its timer."""
+        self._closed = True
+        self._last_command_wall = time.monotonic()
         if self.timing_mode == "lockstep":
             self._arm_watchdog(self._watchdog_period())
-        else:
-            self._ticker = self.create_timer(self.params.sample_period, self._on_tick,
-                                             clock=self._steady)
-            self._guard_stall()
-        self.get_logger().info(f"started at sample {self.sim.samples} ({self.timing_mode})")
+            return
+        self.destroy_timer(self._watchdog)
+        self._watchdog = None
+        self._ticker = self.create_timer(self.params.sample_period, self._on_tick,
+                                         clock=self._steady)
+        self._guard_stall()
 
     def _guard_stall(self) -> None:
         """(Re-)arm the stall guard of a realtime plant: see ``stall_timeout``.
@@ -700,14 +732,19 @@ class PlantSimNode(ManagedNode):
         self._accepted(u, ns)
         self._answered = True
         if self.timing_mode == "lockstep":
-            self._pace_on_readers()
+            self._pace_on_readers()     # may wait: the lockstep timeout counts from after it
             self.watchdog = "ok"
-            if self._closed:
-                self._watchdog.reset()
-            else:
-                self._closed = True
-                self._arm_watchdog(self._watchdog_period())
+        if not self._closed:
+            self._close_loop()
+        elif self.timing_mode == "lockstep":
+            self._watchdog.reset()
+        if self.timing_mode == "lockstep":
             self._advance()
+
+    @quiet_on_shutdown
+    def _on_matched(self, status) -> None:
+        if self.sim is not None:
+            self._publish_state()
 
     def _pace_on_readers(self) -> None:
         """Lockstep, every ACK_PACE samples: wait until every reliable reader has all we sent.
@@ -729,7 +766,7 @@ class PlantSimNode(ManagedNode):
 
     @quiet_on_shutdown
     def _on_timeout(self) -> None:
-        if not self.running or self.timing_mode != "lockstep":
+        if not self.running:
             return
         if not self._closed:
             # Start-up handshake: until the first answer nothing is held yet, and the sample
@@ -739,6 +776,8 @@ class PlantSimNode(ManagedNode):
                 self.get_logger().info(f"no answer to sample {self.sim.samples} yet; "
                                        f"offering it again ({self.reoffers})")
             self._publish_sample(reoffer=True)
+            return
+        if self.timing_mode != "lockstep":    # queued before the loop closed
             return
         self.lockstep_misses += 1
         self._missed_in_row += 1
@@ -808,9 +847,7 @@ class PlantSimNode(ManagedNode):
             self.watchdog = "ok"
         self._publish_state()        # the new run id before the run's first sample
         if self.running:
-            self._publish_sample(reoffer=True)
-            if self._watchdog is not None:
-                self._arm_watchdog(self._watchdog_period())
+            self._offer_first_sample()
         response.success = True
         response.message = (f"reset to rest at sample 0, t = 0 (clock restarted); was {before}"
                             f"{'; running' if self.running else '; waiting for ~/start'}")
@@ -865,6 +902,10 @@ class PlantSimNode(ManagedNode):
                 _kv("latency_p99", self.latency.quantile(0.99)),
                 _kv("latency_max", self.latency.max),
                 _kv("latency_histogram_10us", self.latency.text()),
+                *(_kv(f"{publisher.topic_name.rsplit('/', 1)[-1]}_readers",
+                      publisher.get_subscription_count())
+                  for publisher in (self._pub_measurement, self._pub_truth, self._pub_clock)
+                  if publisher is not None),
             ])
         msg = DiagnosticArray(status=[status])
         msg.header.stamp = stamp_of(self.stamp_ns)

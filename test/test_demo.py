@@ -174,12 +174,21 @@ def test_bags_hold_every_sample(demo_run):
             while len(inside) > 1 and inside[0] == inside[1] == 0:
                 inside.pop(0)
             assert inside == run_stamps, (topic, len(inside), samples)
+        # The start-up offers: the plant had matched the recorder before it was started, so
+        # the bag has every offer of sample 0 (ground truth goes with each), and the controller
+        # can have answered only offers it received.
+        offers = {topic: stamps(topic).count(0) for topic in ("/measurement", "/ground_truth",
+                                                              "/command")}
+        assert offers["/measurement"] == offers["/ground_truth"] >= offers["/command"] >= 1, \
+            offers
         # After the run the plant is stopped while it publishes: the tail may differ by one
         # message (a message in flight when its publisher exits), never more.
+        tails = {topic: sum(s >= samples * period_ns for s in stamps(topic))
+                 for topic in ("/measurement", "/command")}
+        assert abs(tails["/measurement"] - tails["/command"]) <= 1, tails
+        measured = [s for s in stamps("/measurement") if s > 0]
+        assert measured == sorted(set(measured))
         counts = {topic: len(msgs) for topic, msgs in messages.items()}
-        assert abs(counts["/measurement"] - counts["/command"]) <= 1, counts
-        assert counts["/measurement"] >= samples
-        assert stamps("/measurement") == sorted(set(stamps("/measurement")))
         plant_samples = max(int(next(kv.value for kv in m.status[0].values if kv.key == "samples"))
                             for _, m in messages["/plant_state"])
         assert plant_samples <= counts["/measurement"] + 1

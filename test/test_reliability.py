@@ -1272,12 +1272,17 @@ def test_nodes_use_no_shared_memory_transport(nodes, ros_node, spin_until):
 
 STALLING_PLANT = """
 import sys, time
-from emps_control.nodes.common import run_node
+from sensor_msgs.msg import JointState
+from emps_control.nodes.common import LOOP_QOS, LOOP_READ_QOS, run_node
 from emps_plant_sim.node import PlantNodeError, PlantSimNode
 
 class Stalling(PlantSimNode):
     def __init__(self):
         super().__init__()
+        # Its own controller (0 V for every sample): the realtime clock runs from an answer.
+        answer = self.create_publisher(JointState, "command", LOOP_QOS)
+        self.create_subscription(JointState, "measurement", lambda m: answer.publish(
+            JointState(header=m.header, name=["motor"], effort=[0.0])), LOOP_READ_QOS)
         self.create_timer(1.0, self.stall)
 
     def stall(self):

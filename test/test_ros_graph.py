@@ -596,6 +596,30 @@ def test_realtime_plant_refuses_a_command_delay_below_one_sample(nodes):
     assert "needs amplifier.command_delay >= sample_period" in process.log_text()
 
 
+def test_realtime_clock_runs_from_the_first_answer(nodes, ros_node, spin_until):
+    """Started without a controller, a realtime plant offers sample 0 and does not tick."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from std_srvs.srv import Trigger
+
+    states = []
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    ros_node.create_subscription(DiagnosticArray, "plant_state",
+                                 lambda m: states.append(_values(m.status[0])), latched)
+    plant = nodes.start("plant_sim", launching.ros_args(params={
+        "timing_mode": "realtime", "autostart": False}))
+    assert plant.wait_for_log(r"\]: ready", READY_TIMEOUT), plant.log_text()
+    client = ros_node.create_client(Trigger, "plant_sim/start")
+    assert spin_until(ros_node, client.service_is_ready, 10.0)
+    future = client.call_async(Trigger.Request())
+    assert spin_until(ros_node, future.done, 10.0) and future.result().success
+    spin_until(ros_node, lambda: False, 1.0)
+    assert spin_until(ros_node, lambda: states and int(states[-1]["reoffers"]) >= 5, 5.0), states
+    assert states[-1]["running"] == "true"
+    assert states[-1]["samples"] == "0" and states[-1]["deadline_misses"] == "0", states[-1]
+
+
 @pytest.mark.slow
 def test_realtime_mode_runs_at_the_sample_rate(nodes, ros_node, spin_until):
     """In realtime the plant steps on its own timer and reports the commands' timeliness."""
