@@ -286,6 +286,30 @@ def test_stop_service_finalises_and_reports_counts(nodes, ros_node, spin_until, 
 
 
 @pytest.mark.ros
+def test_a_burst_of_stop_calls_is_answered_in_full(nodes, ros_node, spin_until, tmp_path):
+    """30 ``~/stop`` calls in flight: one finalises, 29 say it is done (none dropped).
+
+    rclpy's default service QoS keeps 10 requests: the 11th of a burst went unanswered.
+    """
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from std_srvs.srv import Trigger
+
+    recorder = _start_recorder(nodes, tmp_path / "burst", exit_on_stop=False)
+    _publish(ros_node, spin_until, 5)
+    _wait_count(recorder, 10)
+    deep = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+    client = ros_node.create_client(Trigger, "/recorder/stop", qos_profile=deep)
+    assert client.wait_for_service(timeout_sec=10)
+    spin_until(ros_node, lambda: False, 0.5)      # the server has matched the client
+    futures = [client.call_async(Trigger.Request()) for _ in range(30)]
+    spin_until(ros_node, lambda: all(f.done() for f in futures), 20.0)
+    answered = [f.result() for f in futures if f.done()]
+    assert len(answered) == 30, f"{len(answered)} of 30 answered"
+    assert [r.success for r in answered] == [True] + [False] * 29
+    assert all(" already finalised: " in r.message for r in answered[1:])
+
+
+@pytest.mark.ros
 @pytest.mark.parametrize("case", ["under_proc", "file_in_the_way", "exists"])
 def test_unusable_output_dir_is_a_clear_error_at_start(nodes, tmp_path, case):
     """No bag can be made there: exit code 1 at once with a message that says why."""

@@ -67,6 +67,7 @@ from emps_control.bag import (
 )
 from emps_control.nodes.common import (
     PARAMETER_ERRORS,
+    SERVICE_QOS,
     Spec,
     declare_executor_parameter,
     declare_parameters,
@@ -369,7 +370,7 @@ class RecorderNode(Node):
         progress_period = float(self.get_parameter("progress_period").value)
         if progress_period > 0:
             self.create_timer(progress_period, self._log_progress, clock=self._steady)
-        self.create_service(Trigger, "~/stop", self._on_stop)
+        self.create_service(Trigger, "~/stop", self._on_stop, qos_profile=SERVICE_QOS)
         self._discover()
 
     def _declare_parameters(self) -> None:
