@@ -35,16 +35,29 @@ SCENARIOS = ("reversal", "disturbance")   # both end at rest; disturbance under 
 KEYS = ("residual_count_changes", "residual_u_ac_rms_v", "residual_um")
 
 
-def realtime_run(driver, env, out: pathlib.Path, setup: Setup, scenario: str, mode: str):
-    """Record one realtime run; return (metrics, plant counters, commands in the bag)."""
-    period = float(setup.controller["sample_period"])
-    profile = setup.profile(scenario)
+def overrides(setup: Setup, period: float) -> dict:
+    """Per-node parameters of a realtime run at ``period`` (delays scaled with the sample)."""
+    scale = period / float(setup.controller["sample_period"])
+    plant = setup.plant
+    return {
+        "plant_sim": {"timing_mode": "realtime", "sample_period": period,
+                      "internal_step": plant.internal_step * scale,
+                      "amplifier.command_delay": plant.command_delay * scale},
+        "controller": {"sample_period": period,
+                       "design_delay": float(setup.controller["design_delay"]) * scale},
+        "reference_generator": {"sample_period": period},
+    }
+
+
+def realtime_run(driver, env, out: pathlib.Path, setup: Setup, scenario: str, mode: str,
+                 period: float):
+    """Record one realtime run; return (metrics, plant counters, what the bag lacks, n)."""
+    profile = setup.profile(scenario, period)
     samples = int(round(profile.duration / period)) + 1
     name = f"{scenario}_{mode}"
     bag_dir = out / "bags" / name
     with launching.node_group(env=env, log_dir=out / "logs" / name) as group:
-        run = Run(group, driver, name, scenario, mode, bag_dir,
-                  extra={"plant_sim": {"timing_mode": "realtime"}})
+        run = Run(group, driver, name, scenario, mode, bag_dir, extra=overrides(setup, period))
         run.wait_ready()
         driver.trigger("/plant_sim/start")
         run.wait_sample(samples, round(period * 1e9), 60.0)
@@ -74,9 +87,13 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--mode", action="append", choices=MODES)
     parser.add_argument("--scenario", action="append", choices=SCENARIOS)
+    parser.add_argument("--sample-period", type=float,
+                        help="s (default: config/controller.yaml's); the plant's and the "
+                             "design's delay stay one sample")
     args = parser.parse_args(argv)
     modes, scenarios = args.mode or list(MODES), args.scenario or list(SCENARIOS)
     setup = Setup.load()
+    period = args.sample_period or float(setup.controller["sample_period"])
     env = launching.ros_env()
     driver = Driver(int(env["ROS_DOMAIN_ID"]))
     rows = []
@@ -87,9 +104,9 @@ def main(argv=None) -> int:
                     load = os.getloadavg()[0]
                     started = time.monotonic()
                     rt, state, gaps, samples = realtime_run(
-                        driver, env, pathlib.Path(tmp), setup, scenario, mode)
+                        driver, env, pathlib.Path(tmp), setup, scenario, mode, period)
                     scale = float(setup.controller["disturbance_bandwidth_scale"])
-                    base = evaluate(setup, [scenario], [mode], [scale],
+                    base = evaluate(setup, [scenario], [mode], [scale], sample_period=period,
                                     seeds=(setup.plant.seed,))[0][0]["metrics"]
                     rows.append((scenario, mode, rt, base, state, gaps, samples, load))
                     print(f"[{len(rows)}/{len(scenarios) * len(modes)}] {scenario} {mode}: "
@@ -98,7 +115,8 @@ def main(argv=None) -> int:
                           flush=True)
     finally:
         driver.close()
-    print("\nscenario     mode         count changes    u AC RMS (V)     residual (um)    "
+    print(f"\nsample period {period * 1e3:g} ms")
+    print("scenario     mode         count changes    u AC RMS (V)     residual (um)    "
           "late  deadline  trips  not in the bag of n: u / ref / meas  load")
     print("                          realtime/off.    realtime/off.    realtime/off.")
     for scenario, mode, rt, base, state, gaps, samples, load in rows:
