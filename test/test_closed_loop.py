@@ -493,3 +493,38 @@ def test_one_sample_more_plant_delay_leaves_no_limit_cycle_above_one_count(late_
         tail = data["time"] >= data["time"][-1] - 0.3
         counts = np.round(data["measured_position"][tail] / 1.25e-6)
         assert np.ptp(counts) <= 1, (mode, m)
+
+
+def _late_plant_count_changes(setup) -> dict:
+    """Mean count changes at rest per mode, the plant one sample later than designed.
+
+    Over the reversal and the 150 N load, 5 tacho noise seeds each.
+    """
+    late = setup.plant.replace(**{"amplifier.command_delay": 2 * setup.plant.sample_period})
+    means = {}
+    for mode in ("linear", "injected", "feedforward", "switched"):
+        changes = [_run(setup, scenario, mode, plant=late.replace(seed=seed))[0]
+                   ["residual_count_changes"]
+                   for scenario in ("reversal", "disturbance") for seed in range(5)]
+        means[mode] = float(np.mean(changes))
+    return means
+
+
+def test_the_late_plant_override_damps_the_limit_cycle(setup):
+    """config/controller_late_plant.yaml: one sample more plant delay, and the drive rests.
+
+    The shipped tuning sustains a 70-90 Hz stick-slip cycle (72-138 count changes in 300 ms on
+    average per mode: the strict xfail above); the tighter twist weight brings each mode's
+    mean to <= 2 (the hunting goal of issue #11.6), with the margin goals still met for both
+    observer structures.
+    """
+    from emps_control.config import config_file
+    from emps_control.design_report import report
+
+    override = Setup.load([str(config_file("controller_late_plant"))])
+    assert override.controller["lqr.twist_tolerance"] < setup.controller["lqr.twist_tolerance"]
+    tuned = _late_plant_count_changes(override)
+    print(f"\nmean count changes, plant +1 sample, the override: {tuned}")
+    assert all(value <= 2 for value in tuned.values()), tuned
+    for name, figures in report(override)["structures"].items():
+        assert figures["goals_missed"] == [], (name, figures)
