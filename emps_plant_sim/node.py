@@ -154,6 +154,7 @@ CLOCK_QOS = reliable_qos(1000)   # /clock: reliable, so a recorder can get every
 STATE_PERIOD = 0.5      # s wall time between plant_state messages
 AUTOSTART_POLL = 0.05   # s wall time between checks whether the loop is closed
 REOFFER_PERIOD = 0.1    # s wall time between offers of the first sample until it is answered
+ACK_SLICE = 0.05        # s wall time of one wait for the readers' acknowledgements
 STEP_TIME_TOLERANCE = 1e-12  # s, as scenario.load_force_of: the step lands on its sample
 LATENCY_BIN = 1e-5      # s, resolution of the command latency histogram in plant_state ...
 LATENCY_BINS = 1000     # ... up to 10 ms; longer latencies share the last bin
@@ -756,13 +757,27 @@ class PlantSimNode(ManagedNode):
         """
         if self.sim.samples % ACK_PACE:
             return
-        timeout = Duration(seconds=float(self.get_parameter("lockstep_timeout").value))
+        timeout = float(self.get_parameter("lockstep_timeout").value)
         for publisher in (self._pub_measurement, self._pub_truth, self._pub_clock):
-            if publisher is not None and not publisher.wait_for_all_acked(timeout):
+            if publisher is not None and not self._wait_for_all_acked(publisher, timeout):
                 self.get_logger().warning(
                     f"a reader of {publisher.topic_name} has not acknowledged sample "
-                    f"{self.sim.samples} within {timeout.nanoseconds * 1e-9:g} s: it may "
-                    "lose samples", throttle_duration_sec=5.0)
+                    f"{self.sim.samples} within {timeout:g} s: it may lose samples",
+                    throttle_duration_sec=5.0)
+
+    def _wait_for_all_acked(self, publisher, timeout: float) -> bool:
+        """``publisher.wait_for_all_acked`` in slices, so that a shutdown cuts the wait short.
+
+        One wait of ``lockstep_timeout`` kept the main thread in C for up to 5 s after a
+        SIGTERM (the other nodes, stopping at the same time, no longer acknowledge).
+        """
+        deadline = time.monotonic() + timeout
+        while True:
+            left = deadline - time.monotonic()
+            if publisher.wait_for_all_acked(Duration(seconds=max(0.0, min(ACK_SLICE, left)))):
+                return True
+            if left <= ACK_SLICE or not self.context.ok():
+                return False
 
     @quiet_on_shutdown
     def _on_timeout(self) -> None:

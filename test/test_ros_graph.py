@@ -117,6 +117,7 @@ class Drive:
         self.raw = {"measurement": [], "command": [], "ground_truth": [],
                     "controller_state": []}
         self._states: list = []
+        self._messages: dict = {}     # topic -> (messages without repeats, [raw ones parsed])
         self.types = {"measurement": JointState, "command": JointState,
                       "ground_truth": JointState, "controller_state": DiagnosticArray}
         self.subs = [node.create_subscription(self.types[name], _topic(ns, name),
@@ -161,13 +162,17 @@ class Drive:
         """Deserialised messages of a collected topic in arrival order, repeats dropped.
 
         The plant may offer its first sample more than once (start-up handshake) and the
-        controller answers each offer: repeats of a stamp arrive back to back.
+        controller answers each offer: repeats of a stamp arrive back to back. Parsed
+        incrementally: ``wait_samples`` asks after every message, and parsing all of them
+        each time made the test fall behind the loop for good (60 s timeouts under load).
         """
         from rclpy.serialization import deserialize_message
 
-        out = []
-        for data in self.raw[name]:
-            msg = deserialize_message(data, self.types[name])
+        out, parsed = self._messages.setdefault(name, ([], [0]))
+        raw = self.raw[name]
+        while parsed[0] < len(raw):
+            msg = deserialize_message(raw[parsed[0]], self.types[name])
+            parsed[0] += 1
             if not out or _ns_of(out[-1].header.stamp) != _ns_of(msg.header.stamp):
                 out.append(msg)
         return out
@@ -618,6 +623,13 @@ def test_realtime_clock_runs_from_the_first_answer(nodes, ros_node, spin_until):
     assert spin_until(ros_node, lambda: states and int(states[-1]["reoffers"]) >= 5, 5.0), states
     assert states[-1]["running"] == "true"
     assert states[-1]["samples"] == "0" and states[-1]["deadline_misses"] == "0", states[-1]
+    # plant_state counts the readers the plant itself has matched (its writers, not the graph).
+    from sensor_msgs.msg import JointState
+    assert states[-1]["measurement_readers"] == "0", states[-1]
+    ros_node.create_subscription(JointState, "measurement", lambda m: None,
+                                 QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+    assert spin_until(ros_node, lambda: states[-1]["measurement_readers"] == "1", 5.0), \
+        states[-1]
 
 
 @pytest.mark.slow
