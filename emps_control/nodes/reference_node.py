@@ -65,16 +65,15 @@ from emps_control.nodes.common import (
     stamp_of,
 )
 from emps_control.nodes.common import kv as _kv
-from emps_control.nodes.supervisor import (
-    REJECT,
-    REPEAT,
-    RESET,
-    SampleSupervisor,
-    measurement_problem,
+from emps_control.nodes.reference_schedule import (
+    RUNNING,
+    STARTED,
+    ReferenceSchedule,
+    Sample,
 )
+from emps_control.nodes.supervisor import REJECT, REPEAT, RESET, measurement_problem
 from emps_control.reference import (
     PROFILE_NAMES,
-    Profile,
     ReferenceParamError,
     ReferenceSample,
     build_profile,
@@ -83,7 +82,6 @@ from emps_plant_sim.params import PlantParamError, load_plant_params
 
 NODE_NAME = "reference_generator"
 CONFIG = "reference"
-IDLE, RUNNING, DONE = "idle", "running", "done"
 
 
 class ReferenceNodeError(RuntimeError):
@@ -126,7 +124,7 @@ class ReferenceNode(Node):
         self._declare_parameters()
         self._flat = {name: self.get_parameter(name).value for name in self._names}
         try:
-            self.profile = build_profile(None, self._flat)
+            profile = build_profile(None, self._flat)
         except ReferenceParamError as exc:
             raise ReferenceNodeError(str(exc)) from None
         self.sample_period = float(self._flat["sample_period"])
@@ -134,19 +132,11 @@ class ReferenceNode(Node):
         if abs(self.period_ns * 1e-9 - self.sample_period) > 1e-15:
             raise ReferenceNodeError(f"sample_period {self.sample_period!r} s is not a whole "
                                      "number of nanoseconds")
-        self.autostart = bool(self.get_parameter("autostart").value)
-        self._pending_profile: Profile | None = None
-        self.state = IDLE
-        self._start_requested = False
-        self._k_start: int | None = None
-        self._last_k: int | None = None      # sample of the last measurement answered
-        self._next_k: int | None = None      # first sample not yet published (None: new run)
-        self._offset = 0.0       # profile positions are relative to where the last one ended
-        self.hold = self.profile.start_position
+        self.schedule = ReferenceSchedule(profile, self.period_ns,
+                                          bool(self.get_parameter("autostart").value))
         self._off_grid_warned = False
         self._last_msgs: list[JointTrajectory] = []
         self.rejected_stamps = 0
-        self._supervisor = SampleSupervisor(self.period_ns)
 
         self._pub_reference = self.create_publisher(JointTrajectory, "reference", LOOP_QOS)
         self._pub_state = self.create_publisher(DiagnosticArray, "profile_state", STATE_QOS)
@@ -156,8 +146,9 @@ class ReferenceNode(Node):
                             qos_profile=SERVICE_QOS)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self._publish_state(None)
-        self.get_logger().info(f"ready: {self.profile!r}, "
-                               f"{'autostart' if self.autostart else 'waiting for ~/start'}")
+        self.get_logger().info(
+            f"ready: {profile!r}, "
+            f"{'autostart' if self.schedule.autostart else 'waiting for ~/start'}")
 
     # -- parameters -------------------------------------------------------------------------
 
@@ -179,7 +170,7 @@ class ReferenceNode(Node):
 
     def _on_set_parameters(self, parameters) -> SetParametersResult:
         flat = dict(self._flat)
-        autostart = self.autostart
+        autostart = self.schedule.autostart
         for parameter in parameters:
             if parameter.name == "autostart":
                 autostart = bool(parameter.value)
@@ -189,34 +180,20 @@ class ReferenceNode(Node):
             profile = build_profile(None, flat)
         except ReferenceParamError as exc:
             return SetParametersResult(successful=False, reason=str(exc))
-        self.autostart = autostart
+        self.schedule.autostart = autostart
         if flat != self._flat:
             self._flat = flat
-            if self.state == RUNNING:
-                self._pending_profile = profile
-                self.get_logger().info(f"new profile {profile!r} applies at the next start")
-            else:
-                self.profile = profile
+            if self.schedule.set_profile(profile):
                 self._publish_state(None)
+            else:
+                self.get_logger().info(f"new profile {profile!r} applies at the next start")
         return SetParametersResult(successful=True)
 
     # -- loop -------------------------------------------------------------------------------
 
-    def _begin(self, k: int) -> None:
-        if self._pending_profile is not None:
-            self.profile, self._pending_profile = self._pending_profile, None
-        self._start_requested = False
-        self._k_start = k
-        self._offset = self.hold - self.profile.start_position
-        self.state = RUNNING
-        self.get_logger().info(f"profile '{self.profile.name}' started at t = "
-                               f"{k * self.sample_period:.6f} s "
-                               f"(duration {self.profile.duration:.6g} s)")
-        self._publish_state(k)
-
     @quiet_on_shutdown
     def _on_plant_state(self, msg: DiagnosticArray) -> None:
-        self._supervisor.plant_state(plant_run(msg))
+        self.schedule.supervisor.plant_state(plant_run(msg))
 
     @quiet_on_shutdown
     def _on_measurement(self, msg: JointState) -> None:
@@ -232,91 +209,78 @@ class ReferenceNode(Node):
             self._off_grid_warned = True
             self.get_logger().warning(f"measurement stamp {ns} ns is not a multiple of the "
                                       f"sample period {self.period_ns} ns; using sample {k}")
-        valid = not measurement_problem(msg.name, msg.position, msg.velocity)
-        decision = self._supervisor.decide(k * self.period_ns, valid)
-        if decision.action == REJECT:
+        schedule = self.schedule
+        before = schedule.last_k
+        answer = schedule.answer(k, not measurement_problem(msg.name, msg.position,
+                                                            msg.velocity))
+        if answer.action == REJECT:
             self.rejected_stamps += 1
             self.get_logger().warning(f"measurement stamp {ns * 1e-9:.9f} s "
-                                      f"{decision.reason}: not answered "
+                                      f"{answer.reason}: not answered "
                                       f"({self.rejected_stamps} so far)",
                                       throttle_duration_sec=1.0)
-            self._publish_state(self._last_k)
+            self._publish_state(schedule.last_k)
             return
-        if decision.action == REPEAT:
+        if answer.action == REPEAT:
             # A re-offered sample (the plant's start-up handshake): the same answer again.
             for out in self._last_msgs:
                 self._pub_reference.publish(out)
             return
-        if decision.action == RESET:
-            self.get_logger().info(f"new plant run at sample {k} (was {self._last_k}): "
+        if answer.action == RESET:
+            self.get_logger().info(f"new plant run at sample {k} (was {before}): "
                                    "reference back to rest at its start")
-            self.state, self._k_start, self._offset = IDLE, None, 0.0
-            self.hold = self.profile.start_position
-            self._next_k = None
             self._publish_state(k)
-        self._last_k = k
-        # One sample ahead: sample k+1 goes out now, so that the controller has it before the
-        # plant's next measurement and the loop's critical path is plant -> controller -> plant.
-        # Sample k itself only at the start of a run, or after a lost measurement.
-        first = k if self._next_k is None else max(self._next_k, k)
-        self._last_msgs = [self._reference(j) for j in range(first, k + 2)]
+        self._last_msgs = [self._reference(sample) for sample in answer.samples]
         for out in self._last_msgs:
             self._pub_reference.publish(out)
-        self._next_k = k + 2
+        for event, at in answer.events:
+            profile, t = schedule.profile, at * self.sample_period
+            if event == STARTED:
+                self.get_logger().info(f"profile '{profile.name}' started at t = {t:.6f} s "
+                                       f"(duration {profile.duration:.6g} s)")
+            else:
+                self.get_logger().info(f"profile '{profile.name}' ended at t = {t:.6f} s; "
+                                       f"holding {schedule.hold:.9g} m")
+            self._publish_state(at)
 
-    def _reference(self, k: int) -> JointTrajectory:
-        """Return the reference message of sample k; start and end the profile on the way."""
-        if self.state != RUNNING and (self._start_requested
-                                      or (self.autostart and self._next_k is None)):
-            self._begin(k)
-        if self.state == RUNNING:
-            tau = (k - self._k_start) * self.sample_period
-            s0 = self.profile.sample(tau)
-            s1 = self.profile.sample(tau + self.sample_period)
-            offset = self._offset
-            if tau >= self.profile.duration:
-                self.state = DONE
-                self.hold = self.profile.end_position + offset
-                self.get_logger().info(
-                    f"profile '{self.profile.name}' ended at t = {k * self.sample_period:.6f} s;"
-                    f" holding {self.hold:.9g} m")
-                self._publish_state(k)
-        else:
-            s0 = s1 = ReferenceSample(self.hold, 0.0, 0.0, 0.0)
-            offset = 0.0
+    def _reference(self, sample: Sample) -> JointTrajectory:
+        """Return the reference message of one scheduled sample."""
         out = JointTrajectory(joint_names=["carriage"],
-                              points=[_point(s0, offset, 0), _point(s1, offset, self.period_ns)])
-        out.header.stamp = stamp_of(k * self.period_ns)
+                              points=[_point(sample.now, sample.offset, 0),
+                                      _point(sample.following, sample.offset, self.period_ns)])
+        out.header.stamp = stamp_of(sample.k * self.period_ns)
         return out
 
     # -- services and state -----------------------------------------------------------------
 
     def _on_start(self, request: Trigger.Request, response: Trigger.Response):
-        if self.state == RUNNING:
+        schedule = self.schedule
+        if schedule.state == RUNNING:
             response.success = False
-            response.message = (f"profile '{self.profile.name}' is running since t = "
-                                f"{self._k_start * self.sample_period:.6f} s")
+            response.message = (f"profile '{schedule.profile.name}' is running since t = "
+                                f"{schedule.k_start * self.sample_period:.6f} s")
             return response
-        self._start_requested = True
-        profile = self._pending_profile or self.profile
+        profile = schedule.request_start()
         response.success = True
         response.message = (f"profile '{profile.name}' ({profile.duration:.6g} s) starts at the "
                             "next sample")
         return response
 
     def _publish_state(self, k: int | None) -> None:
-        profile = self.profile
-        start = self._k_start * self.sample_period if self._k_start is not None else math.nan
+        schedule = self.schedule
+        profile = schedule.profile
+        start = (schedule.k_start * self.sample_period if schedule.k_start is not None
+                 else math.nan)
         status = DiagnosticStatus(
             level=DiagnosticStatus.OK, name=self.get_fully_qualified_name(),
-            hardware_id="emps_control", message=f"{self.state}: {profile.name}",
+            hardware_id="emps_control", message=f"{schedule.state}: {profile.name}",
             values=[
-                _kv("state", self.state),
+                _kv("state", schedule.state),
                 _kv("profile", profile.name),
                 _kv("duration", profile.duration),
                 _kv("start_time", start),
                 _kv("end_time", start + profile.duration),
-                _kv("hold_position", self.hold),
+                _kv("hold_position", schedule.hold),
                 _kv("events", {name: float(t) for name, t in profile.events.items()}),
                 _kv("rejected_stamps", self.rejected_stamps),
             ])

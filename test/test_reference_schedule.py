@@ -1,0 +1,139 @@
+"""The reference generator's scheduling (emps_control.nodes.reference_schedule), without ROS."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from emps_control.config import load_config
+from emps_control.nodes.reference_schedule import (
+    DONE,
+    ENDED,
+    IDLE,
+    RUNNING,
+    STARTED,
+    ReferenceSchedule,
+)
+from emps_control.nodes.supervisor import REJECT, REPEAT, RESET
+from emps_control.reference import build_profile
+
+PERIOD_NS = 1_000_000
+
+
+@pytest.fixture
+def profile():
+    """Return the shipped reversal profile."""
+    flat = load_config("reference", "reference_generator")
+    return build_profile("reversal", flat)
+
+
+def _ks(answer):
+    return [sample.k for sample in answer.samples]
+
+
+def test_one_sample_ahead_and_the_first_sample_too(profile):
+    """Measurement k is answered with k + 1; the run's first also with k itself."""
+    schedule = ReferenceSchedule(profile, PERIOD_NS, autostart=True)
+    assert _ks(schedule.answer(0, True)) == [0, 1]
+    assert _ks(schedule.answer(1, True)) == [2]
+    assert _ks(schedule.answer(2, True)) == [3]
+
+
+def test_a_lost_measurement_is_made_up_for(profile):
+    """After a lost measurement of k - 1 the answer to k also holds sample k."""
+    schedule = ReferenceSchedule(profile, PERIOD_NS, autostart=True)
+    for k in range(3):
+        schedule.answer(k, True)
+    assert _ks(schedule.answer(4, True)) == [4, 5]     # 3 never came: 4 was not sent yet
+
+
+def test_the_samples_are_the_profile_at_their_time(profile):
+    """Autostarted at sample 0: sample k is the profile at k Ts and (k + 1) Ts, no offset."""
+    schedule = ReferenceSchedule(profile, PERIOD_NS, autostart=True)
+    samples = [s for k in range(400) for s in schedule.answer(k, True).samples]
+    assert [s.k for s in samples] == list(range(401))
+    for s in samples[::37]:
+        assert s.now == profile.sample(s.k * 1e-3)
+        assert s.following == profile.sample(s.k * 1e-3 + 1e-3)
+        assert s.offset == 0.0
+
+
+def test_start_and_end_events_and_the_hold_after(profile):
+    """The profile starts at the first sample, ends at its duration and then holds its end."""
+    schedule = ReferenceSchedule(profile, PERIOD_NS, autostart=True)
+    assert schedule.answer(0, True).events == ((STARTED, 0),)
+    assert schedule.state == RUNNING and schedule.k_start == 0
+    end = math.ceil(profile.duration / 1e-3)     # the first sample with tau >= duration
+    events = [e for k in range(1, end + 5) for e in schedule.answer(k, True).events]
+    assert events == [(ENDED, end)]
+    assert schedule.state == DONE and schedule.hold == profile.end_position
+    last = schedule.answer(end + 5, True).samples[-1]
+    assert last.now.position == profile.end_position and last.now.velocity == 0.0
+
+
+def test_without_autostart_it_holds_until_asked(profile):
+    """Not autostarted: rest at the start position; ~/start begins at the next unsent sample."""
+    schedule = ReferenceSchedule(profile, PERIOD_NS, autostart=False)
+    for k in range(5):
+        answer = schedule.answer(k, True)
+        assert answer.events == () and schedule.state == IDLE
+        assert all(s.now.position == profile.start_position and s.now.velocity == 0.0
+                   for s in answer.samples)
+    assert schedule.request_start() is profile
+    answer = schedule.answer(5, True)
+    assert answer.events == ((STARTED, 6),) and schedule.k_start == 6
+
+
+def test_a_second_profile_starts_where_the_first_ended(profile):
+    """After a run, a new start offsets the profile to the held end position."""
+    schedule = ReferenceSchedule(profile, PERIOD_NS, autostart=True)
+    end = round(profile.duration / 1e-3)
+    for k in range(end + 3):
+        schedule.answer(k, True)
+    held = schedule.hold
+    schedule.request_start()
+    sample = schedule.answer(end + 3, True).samples[0]
+    assert schedule.state == RUNNING
+    assert sample.offset == pytest.approx(held - profile.start_position)
+
+
+def test_a_profile_changed_while_running_applies_at_the_next_start(profile):
+    """A new profile set during a run waits for the next start."""
+    other = build_profile("unidirectional", load_config("reference", "reference_generator"))
+    schedule = ReferenceSchedule(profile, PERIOD_NS, autostart=True)
+    schedule.answer(0, True)
+    assert schedule.set_profile(other) is False and schedule.profile is profile
+    end = round(profile.duration / 1e-3)
+    for k in range(1, end + 3):
+        schedule.answer(k, True)
+    assert schedule.request_start() is other
+    schedule.answer(end + 3, True)
+    assert schedule.profile is other and schedule.pending_profile is None
+
+
+def test_rejected_and_repeated_stamps_send_nothing_and_change_nothing(profile):
+    """A stamp from the past (no reset announced) or an invalid first one: rejected, no state."""
+    schedule = ReferenceSchedule(profile, PERIOD_NS, autostart=True)
+    assert schedule.answer(0, False).action == REJECT and schedule.state == IDLE
+    for k in range(50):
+        schedule.answer(k, True)
+    state = (schedule.state, schedule.k_start, schedule.last_k)
+    assert schedule.answer(49, True).action == REPEAT
+    stale = schedule.answer(10, True)
+    assert stale.action == REJECT and stale.samples == () and stale.events == ()
+    assert (schedule.state, schedule.k_start, schedule.last_k) == state
+    assert _ks(schedule.answer(50, True)) == [51]
+
+
+def test_an_announced_reset_restarts_the_run_at_rest(profile):
+    """A new plant run (announced in plant_state) going back to 0: a fresh autostarted run."""
+    schedule = ReferenceSchedule(profile, PERIOD_NS, autostart=True)
+    schedule.supervisor.plant_state("run-a")
+    for k in range(100):
+        schedule.answer(k, True)
+    schedule.supervisor.plant_state("run-b")
+    answer = schedule.answer(0, True)
+    assert answer.action == RESET
+    assert _ks(answer) == [0, 1] and answer.events == ((STARTED, 0),)
+    assert answer.samples[0].offset == 0.0 and schedule.k_start == 0
