@@ -5,7 +5,8 @@ in an isolated ROS graph, lets the loop run for a random 0.2-1.5 s, and ends it 
 orders: ``demo`` as ``emps_demo`` does (SIGINT the plant and wait for it, then the recorder's
 ``~/stop``, then SIGINT the other two) or ``running`` (``~/stop`` while the loop still runs, then
 SIGINT all). The bag is then read back with rosbags: every per-sample topic must hold every
-sample from 0 to its last (``bag.recorded_samples``), all topics must end within three samples,
+sample from 0 to its last (``bag_reader.recorded_samples``), all topics must end within three
+samples,
 the ``~/stop`` response must report success and ``metadata.yaml``
 ``emps_recorder.complete: true``. Run two at once for load.
 """
@@ -25,7 +26,7 @@ import time
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from emps_control import bag, demo, launching  # noqa: E402
+from emps_control import bag_reader, demo, launching  # noqa: E402
 
 RUN_TIME = (0.2, 1.5)    # s of loop before the stop, drawn per cycle
 STOP_WAIT = 15.0         # s for a service to answer (~/stop drains, up to drain_timeout)
@@ -110,10 +111,10 @@ def cycle(env: dict, client: Caller, out: pathlib.Path, order: str,
     problems += [f"{name} exited {code}" for name, code in codes.items() if code != 0]
     if not (bag_dir / "metadata.yaml").exists():
         return problems + ["no metadata.yaml"]
-    custom = bag.read_metadata(bag_dir).get("custom_data") or {}
+    custom = bag_reader.read_metadata(bag_dir).get("custom_data") or {}
     if custom.get("emps_recorder.complete") != "true":
         problems.append(f"metadata: {custom}")
-    samples = bag.recorded_samples(bag_dir, PERIOD_NS, PER_SAMPLE)
+    samples = bag_reader.recorded_samples(bag_dir, PERIOD_NS, PER_SAMPLE)
     for topic, found in samples.items():
         missing = sorted(set(range(max(found, default=-1) + 1)) - found)
         if missing:

@@ -64,7 +64,7 @@ def recorder_throughput(env: dict, logs: Path, count: int = 60000) -> dict:
     """Start a recorder on TOPICS, flood it, stop it; return its rate and CPU share."""
     from mcap.reader import make_reader
 
-    from emps_control.bag import read_metadata
+    from emps_control.bag_reader import read_metadata
 
     bag = logs / "recorder_throughput_bag"
     topics = "[" + ", ".join(TOPICS) + "]"

@@ -76,7 +76,7 @@ def _wait_for_log(proc: Proc, text: str, timeout: float) -> bool:
 
 def _recording(bag: Path) -> dict:
     """Messages and lost samples per topic of a recorder's finalised bag (its own report)."""
-    from emps_control.bag import read_metadata
+    from emps_control.bag_reader import read_metadata
 
     try:
         custom = read_metadata(bag).get("custom_data") or {}

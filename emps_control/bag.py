@@ -1,12 +1,12 @@
-"""Write and read rosbag2 bags (MCAP storage) without rosbag2, for the recorder and offline tools.
+"""Write rosbag2 bags (MCAP storage) without rosbag2, for the recorder and the offline tools.
 
 There is no rosbag2 in the wheel-based ROS install, so :class:`BagWriter` writes what
 ``ros2 bag record -s mcap`` writes on Jazzy: a bag directory ``<name>/`` with ``<name>_0.mcap``
 (profile ``ros2``, schemas ``ros2msg`` with the concatenated message definition, channels ``cdr``
 with ``offered_qos_profiles`` / ``topic_type_hash`` metadata, a ``rosbag2`` metadata record) and a
-version 9 ``metadata.yaml``. :func:`read_bag` reads bags with ``rosbags``, an implementation
-independent of ours, so tests cross-check the format. The module never imports rclpy; QoS
-profiles are taken by duck typing (rclpy ``QoSProfile`` objects or rosbag2 dicts).
+version 9 ``metadata.yaml``. :mod:`emps_control.bag_reader` reads them back with ``rosbags``,
+an implementation independent of ours, so tests cross-check the format. The module never imports
+rclpy; QoS profiles are taken by duck typing (rclpy ``QoSProfile`` objects or rosbag2 dicts).
 """
 
 from __future__ import annotations
@@ -527,51 +527,3 @@ class BagWriter:
 def default_bag_path(root: str | os.PathLike = "bags") -> pathlib.Path:
     """Return ``<root>/<YYYY_MM_DD-HH_MM_SS>``, the recorder's default bag directory."""
     return pathlib.Path(root) / time.strftime("%Y_%m_%d-%H_%M_%S")
-
-
-def read_metadata(path: str | os.PathLike) -> dict:
-    """Return the ``rosbag2_bagfile_information`` of a bag directory's ``metadata.yaml``."""
-    with open(pathlib.Path(path) / "metadata.yaml", encoding="utf-8") as handle:
-        return yaml.safe_load(handle)["rosbag2_bagfile_information"]
-
-
-def read_bag(
-    path: str | os.PathLike, topics: Iterable[str] | None = None
-) -> dict[str, list[tuple[int, Any]]]:
-    """Read a bag with ``rosbags`` (independent of our writer): ``{topic: [(log_time_ns, msg)]}``.
-
-    Messages are deserialised with the Jazzy typestore (types in the bag it lacks are added from
-    the bag's definitions) and come in log-time order. ``topics`` filters by name; relative names
-    mean ``/name``. Every selected topic of the bag is a key, also without messages.
-    """
-    from rosbags.highlevel import AnyReader
-    from rosbags.typesys import Stores, get_typestore
-
-    wanted = None if topics is None else {t if t.startswith("/") else "/" + t for t in topics}
-    result: dict[str, list[tuple[int, Any]]] = {}
-    with AnyReader([pathlib.Path(path)], default_typestore=get_typestore(Stores.ROS2_JAZZY)) \
-            as reader:
-        connections = [c for c in reader.connections if wanted is None or c.topic in wanted]
-        for connection in connections:
-            result.setdefault(connection.topic, [])
-        for connection, timestamp, raw in reader.messages(connections=connections):
-            message = reader.deserialize(raw, connection.msgtype)
-            result[connection.topic].append((timestamp, message))
-    return result
-
-
-def recorded_samples(path: str | os.PathLike, period_ns: int,
-                     topics: Iterable[str] | None = None) -> dict[str, set[int]]:
-    """Per topic, the sample indices its messages in the bag carry (stamp over ``period_ns``).
-
-    The stamp is the header stamp, or ``clock`` of a ``rosgraph_msgs/Clock``; topics without
-    one give an empty set. Read with rosbags (:func:`read_bag`), independent of the writer.
-    """
-    samples = {}
-    for topic, messages in read_bag(path, topics).items():
-        found = samples[topic] = set()
-        for _, msg in messages:
-            stamp = msg.header.stamp if hasattr(msg, "header") else getattr(msg, "clock", None)
-            if stamp is not None:
-                found.add((stamp.sec * 1_000_000_000 + stamp.nanosec) // period_ns)
-    return samples

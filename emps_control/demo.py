@@ -46,7 +46,7 @@ import numpy as np
 
 from . import compensation, launching
 from . import scenario as offline
-from .bag import read_bag
+from .bag_reader import read_series
 from .config import config_file, load_config
 from .evaluate import format_table
 from .reference import StartedProfile
@@ -348,10 +348,6 @@ class Run:
 # -- from the bag to the arrays of scenario.run ------------------------------------------------
 
 
-def _ns(stamp) -> int:
-    return stamp.sec * 1_000_000_000 + stamp.nanosec
-
-
 def _diagnostic_values(msg) -> dict[str, str]:
     values = {}
     for status in msg.status:
@@ -384,6 +380,55 @@ def _fill(values: np.ndarray) -> np.ndarray:
     return out[index]
 
 
+def _measurement(msg) -> dict:
+    names = list(msg.name)
+    return {"measured_position": msg.position[names.index("carriage")],
+            "motor_velocity": msg.velocity[names.index("motor")]}
+
+
+def _command(msg) -> dict:
+    return {"u_servo": msg.effort[list(msg.name).index("motor") if msg.name else 0]}
+
+
+def _reference(msg) -> dict | None:
+    if not msg.points:
+        return None
+    return {"ref_position": msg.points[0].positions[0],
+            "ref_velocity": msg.points[0].velocities[0]}
+
+
+def _ground_truth(msg) -> dict:
+    return {"position": msg.position[list(msg.name).index("carriage")],
+            "friction_torque": msg.effort[1], "load_force": msg.effort[2]}
+
+
+def _controller_state(msg) -> dict:
+    values = _diagnostic_values(msg)
+    fields = {key: _float(values.get(key)) for key in ("x_ed", "m_frs", "ms_pos", "ms_neg")}
+    fields["adapt"] = 1.0 if str(values.get("adapt", "")).lower() in ("true", "1") else 0.0
+    return fields
+
+
+def _plant_state(msg) -> dict:
+    return {"values": _diagnostic_values(msg)}
+
+
+FIELDS = {"measurement": _measurement, "command": _command, "reference": _reference,
+          "ground_truth": _ground_truth, "controller_state": _controller_state,
+          "plant_state": _plant_state}
+"""The fields of the recorded topics the demo computes with; other topics are only counted."""
+
+
+def _last_per_sample(series, period_ns: int, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Sample indices 0..n-1 the series' stamps fall on exactly, and which message (the last)."""
+    k, rest = np.divmod(series.stamp_ns, period_ns)
+    rows = np.flatnonzero((rest == 0) & (k >= 0) & (k < n))
+    # the last message of each sample wins (a re-offered sample repeats the same message)
+    _, first_from_end = np.unique(k[rows][::-1], return_index=True)
+    rows = rows[::-1][first_from_end]
+    return k[rows], rows
+
+
 def bag_trace(path, samples: int, period: float) -> tuple[dict, dict]:
     """Per-sample arrays (keys as ``scenario.run``) of samples 0..n-1 from a run's bag.
 
@@ -391,45 +436,22 @@ def bag_trace(path, samples: int, period: float) -> tuple[dict, dict]:
     ``(data, info)``; info holds the message counts and the plant's last ``plant_state``.
     """
     period_ns = round(period * 1e9)
-    topics = {f"/{t.lstrip('/')}": t for t in RECORDED_TOPICS}
-    bag = read_bag(path, topics)
+    extractors = {f"/{t.lstrip('/')}": FIELDS.get(t.lstrip("/"), lambda msg: {})
+                  for t in RECORDED_TOPICS}
+    bag = read_series(path, extractors, required=False)
     n = samples
     keys = ("ref_position", "ref_velocity", "position", "measured_position", "motor_velocity",
             "u_servo", "x_ed", "m_frs", "friction_torque", "ms_pos", "ms_neg", "load_force")
     data = {key: np.full(n, math.nan) for key in keys}
     data["time"] = np.arange(n) * period
-
-    def index(msg) -> int | None:
-        k, rest = divmod(_ns(msg.header.stamp), period_ns)
-        return k if rest == 0 and 0 <= k < n else None
-
-    for _, msg in bag.get("/measurement", []):
-        k = index(msg)
-        if k is not None:
-            data["measured_position"][k] = msg.position[list(msg.name).index("carriage")]
-            data["motor_velocity"][k] = msg.velocity[list(msg.name).index("motor")]
-    for _, msg in bag.get("/command", []):
-        k = index(msg)
-        if k is not None:
-            data["u_servo"][k] = msg.effort[list(msg.name).index("motor") if msg.name else 0]
-    for _, msg in bag.get("/reference", []):
-        k = index(msg)
-        if k is not None and msg.points:
-            data["ref_position"][k] = msg.points[0].positions[0]
-            data["ref_velocity"][k] = msg.points[0].velocities[0]
-    for _, msg in bag.get("/ground_truth", []):
-        k = index(msg)
-        if k is not None:
-            carriage = list(msg.name).index("carriage")
-            data["position"][k] = msg.position[carriage]
-            data["friction_torque"][k] = msg.effort[1]
-            data["load_force"][k] = msg.effort[2]
-    for _, msg in bag.get("/controller_state", []):
-        k = index(msg)
-        if k is not None:
-            values = _diagnostic_values(msg)
-            for key in ("x_ed", "m_frs", "ms_pos", "ms_neg"):
-                data[key][k] = _float(values.get(key))
+    for topic in FIELDS:
+        series = bag.get(f"/{topic}")
+        if topic == "plant_state" or series is None or not len(series):
+            continue
+        k, rows = _last_per_sample(series, period_ns, n)
+        for field, values in series.fields.items():
+            if field in data:
+                data[field][k] = values[rows]
     missing = {topic: np.flatnonzero(~np.isfinite(data[key]))[:5].tolist()
                for topic, key in (("measurement", "measured_position"), ("command", "u_servo"),
                                   ("reference", "ref_position"), ("ground_truth", "position"),
@@ -437,11 +459,9 @@ def bag_trace(path, samples: int, period: float) -> tuple[dict, dict]:
     for key in ("x_ed", "m_frs", "ms_pos", "ms_neg"):
         data[key] = _fill(data[key])
     data["error"] = data["ref_position"] - data["measured_position"]
-    plant_state = {}
-    if bag.get("/plant_state"):
-        plant_state = _diagnostic_values(bag["/plant_state"][-1][1])
-    info = {"counts": {topic.lstrip("/"): len(msgs) for topic, msgs in bag.items()},
-            "plant_state": plant_state,
+    plant_state = bag.get("/plant_state")
+    info = {"counts": {topic.lstrip("/"): series.count for topic, series in bag.items()},
+            "plant_state": plant_state["values"][-1] if plant_state and len(plant_state) else {},
             "missing": {topic: ks for topic, ks in missing.items() if ks},
             "complete": not any(missing.values())}
     return data, info
@@ -449,15 +469,12 @@ def bag_trace(path, samples: int, period: float) -> tuple[dict, dict]:
 
 def controller_state_series(path) -> dict[str, np.ndarray]:
     """``time`` (stamp, s), ``ms_pos``, ``ms_neg``, ``adapt`` of every controller_state."""
-    rows = []
-    for _, msg in read_bag(path, ["controller_state"]).get("/controller_state", []):
-        values = _diagnostic_values(msg)
-        rows.append((_ns(msg.header.stamp) * 1e-9, _float(values.get("ms_pos")),
-                     _float(values.get("ms_neg")),
-                     1.0 if str(values.get("adapt", "")).lower() in ("true", "1") else 0.0))
-    array = np.array(rows, dtype=float).reshape(-1, 4)
-    return {"time": array[:, 0], "ms_pos": array[:, 1], "ms_neg": array[:, 2],
-            "adapt": array[:, 3]}
+    series = read_series(path, {"controller_state": _controller_state},
+                         required=False).get("controller_state")
+    if series is None or not len(series):
+        return {key: np.zeros(0) for key in ("time", "ms_pos", "ms_neg", "adapt")}
+    return {"time": series.stamp_ns * 1e-9, "ms_pos": series["ms_pos"],
+            "ms_neg": series["ms_neg"], "adapt": series["adapt"]}
 
 
 # -- the demo ----------------------------------------------------------------------------------

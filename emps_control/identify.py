@@ -38,6 +38,7 @@ import scipy.io
 import scipy.signal
 import yaml
 
+from .bag_reader import Series, read_series
 from .config import benchmark_file
 
 DEFAULT_LEAD = 0.004
@@ -131,53 +132,41 @@ def _index(names: list[str], wanted: str, fallback: int) -> int:
     return names.index(wanted) if wanted in names else fallback
 
 
+def ground_truth_fields(msg) -> dict:
+    """Carriage position and motor torque of one ``ground_truth`` message (bag reader fields)."""
+    names = list(msg.name)
+    return {"q": float(msg.position[_index(names, GROUND_TRUTH_NAMES[2], 2)]),
+            "torque": float(msg.effort[_index(names, GROUND_TRUTH_NAMES[0], 0)])}
+
+
+def series_time(series: Series) -> np.ndarray:
+    """Return the header stamps (sim time), or the log times if the stamps are all equal."""
+    stamps = series.stamp_s
+    return stamps if np.unique(stamps).size > 1 else series.log_time_s
+
+
+def recording_from_series(series: Series, lead: float, source: str) -> Recording:
+    """Build the :class:`Recording` of a ``ground_truth`` series (:func:`ground_truth_fields`).
+
+    The motor force on the load is not recorded as such: the motor torque (N m, ``effort`` of
+    ``motor``) is, and ``force = torque / i`` with ``i = lead / (2 pi)``.
+    """
+    if not len(series):
+        raise ValueError(f"{source}: topic '{series.topic}' holds no messages")
+    t = series_time(series)
+    order = np.argsort(t, kind="stable")
+    t, q, torque = t[order], series["q"][order], series["torque"][order]
+    keep = np.concatenate(([True], np.diff(t) > 0))  # a repeated stamp is a repeated message
+    ratio = lead / (2.0 * math.pi)
+    return Recording(t=t[keep], q=q[keep], force=torque[keep] / ratio, source=source)
+
+
 def read_bag(
     path: str | pathlib.Path, lead: float = DEFAULT_LEAD, topic: str = "ground_truth"
 ) -> Recording:
-    """Read carriage position and motor force from the ``ground_truth`` topic of our bag.
-
-    The motor force on the load is not recorded as such: the motor torque (N m,
-    ``effort`` of ``motor``) is, and ``force = torque / i`` with ``i = lead / (2 pi)``. Header
-    stamps (sim time) are used; the bag's log time only if the stamps are all equal (unset).
-    """
-    from rosbags.highlevel import AnyReader, AnyReaderError
-    from rosbags.typesys import Stores, get_typestore
-
-    reader = AnyReader([pathlib.Path(path)], default_typestore=get_typestore(Stores.ROS2_JAZZY))
-    try:
-        reader.open()
-    except AnyReaderError as error:
-        raise ValueError(f"{path}: not a readable bag ({error})") from error
-    try:
-        stamps, log_times, positions, torques = _ground_truth_samples(reader, path, topic)
-    finally:
-        reader.close()
-    if not stamps:
-        raise ValueError(f"{path}: topic '{topic}' holds no messages")
-    t = np.asarray(stamps if len(set(stamps)) > 1 else log_times)
-    order = np.argsort(t, kind="stable")
-    t, q, torque = t[order], np.asarray(positions)[order], np.asarray(torques)[order]
-    keep = np.concatenate(([True], np.diff(t) > 0))  # a repeated stamp is a repeated message
-    ratio = lead / (2.0 * math.pi)
-    return Recording(t=t[keep], q=q[keep], force=torque[keep] / ratio, source=str(path))
-
-
-def _ground_truth_samples(bag, path, topic: str) -> tuple[list, list, list, list]:
-    """Header stamps, log times, carriage positions and motor torques of one topic."""
-    stamps, log_times, positions, torques = [], [], [], []
-    connections = [c for c in bag.connections if c.topic.rstrip("/").rsplit("/", 1)[-1] == topic]
-    if not connections:
-        raise ValueError(f"{path}: no topic '{topic}' in the bag")
-    for connection, log_time, raw in bag.messages(connections=connections):
-        msg = bag.deserialize(raw, connection.msgtype)
-        names = list(msg.name)
-        carriage = _index(names, GROUND_TRUTH_NAMES[2], 2)
-        motor = _index(names, GROUND_TRUTH_NAMES[0], 0)
-        stamps.append(msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec)
-        log_times.append(1e-9 * log_time)
-        positions.append(float(msg.position[carriage]))
-        torques.append(float(msg.effort[motor]))
-    return stamps, log_times, positions, torques
+    """Read carriage position and motor force from the ``ground_truth`` topic of our bag."""
+    series = read_series(path, {topic: ground_truth_fields})[topic]
+    return recording_from_series(series, lead, str(path))
 
 
 def filtfilt_matlab(b: np.ndarray, a: np.ndarray, x: np.ndarray) -> np.ndarray:

@@ -72,6 +72,7 @@ from emps_plant_sim.simulator import SLIP, STICK, PlantSimulator
 
 from . import compensation as comp
 from . import identify
+from .bag_reader import read_series
 from .config import load_config, load_params
 from .controller import Controller
 from .design import FEEDBACK_STATES, Design, DesignSettings, design, kalman_gain, participation
@@ -316,6 +317,15 @@ def read_csv(path: str | pathlib.Path) -> RigData:
     return _uniform(recording, recording.t, q_ref, "command")
 
 
+def reference_fields(msg) -> dict | None:
+    """Position of joint ``carriage`` (else the first) at the first point of a reference message."""
+    if not msg.points:
+        return None
+    names = list(msg.joint_names)
+    index = names.index("carriage") if "carriage" in names else 0
+    return {"q_ref": float(msg.points[0].positions[index])}
+
+
 def read_bag(path: str | pathlib.Path, lead: float = identify.DEFAULT_LEAD,
              topic: str = "ground_truth", reference_topic: str = "reference") -> RigData:
     """Read our recorder's bag: ``ground_truth`` as ``identify.read_bag``, ``reference`` too.
@@ -323,34 +333,15 @@ def read_bag(path: str | pathlib.Path, lead: float = identify.DEFAULT_LEAD,
     The reference position is the first point of each ``trajectory_msgs/JointTrajectory``
     (joint ``carriage``), at its header stamp (the log time if the stamps are unset).
     """
-    recording = identify.read_bag(path, lead=lead, topic=topic)
-    from rosbags.highlevel import AnyReader
-    from rosbags.typesys import Stores, get_typestore
-
-    reader = AnyReader([pathlib.Path(path)], default_typestore=get_typestore(Stores.ROS2_JAZZY))
-    reader.open()
-    stamps, log_times, positions = [], [], []
-    try:
-        connections = [c for c in reader.connections
-                       if c.topic.rstrip("/").rsplit("/", 1)[-1] == reference_topic]
-        if not connections:
-            raise ValueError(f"{path}: no topic '{reference_topic}' in the bag")
-        for connection, log_time, raw in reader.messages(connections=connections):
-            msg = reader.deserialize(raw, connection.msgtype)
-            if not msg.points:
-                continue
-            names = list(msg.joint_names)
-            index = names.index("carriage") if "carriage" in names else 0
-            stamps.append(msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec)
-            log_times.append(1e-9 * log_time)
-            positions.append(float(msg.points[0].positions[index]))
-    finally:
-        reader.close()
-    if not positions:
+    series = read_series(path, {topic: identify.ground_truth_fields,
+                                reference_topic: reference_fields})
+    recording = identify.recording_from_series(series[topic], lead, str(path))
+    reference = series[reference_topic]
+    if not len(reference):
         raise ValueError(f"{path}: topic '{reference_topic}' holds no reference points")
-    t_ref = np.asarray(stamps if len(set(stamps)) > 1 else log_times)
+    t_ref = identify.series_time(reference)
     order = np.argsort(t_ref, kind="stable")
-    return _uniform(recording, t_ref[order], np.asarray(positions)[order], "state")
+    return _uniform(recording, t_ref[order], reference["q_ref"][order], "state")
 
 
 def reference_derivatives(q_ref: np.ndarray, period: float):

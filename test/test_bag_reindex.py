@@ -14,7 +14,8 @@ import pytest
 from rosbags.highlevel import AnyReader
 from test_recorder import _publish, _scan_mcap, _start_recorder, _wait_count
 
-from emps_control.bag import BagWriter, read_bag, read_metadata
+from emps_control.bag import BagWriter
+from emps_control.bag_reader import read_bag, read_metadata
 
 
 def _reindex(*paths) -> subprocess.CompletedProcess:

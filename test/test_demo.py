@@ -19,7 +19,7 @@ import time
 import pytest
 
 from emps_control import demo
-from emps_control.bag import read_bag, read_metadata
+from emps_control.bag_reader import read_bag, read_metadata
 from emps_control.evaluate import evaluate
 from emps_control.scenario import Setup
 

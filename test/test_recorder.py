@@ -20,7 +20,8 @@ from mcap.records import Channel, Chunk, Message, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
 from rosbags.typesys import Stores, get_typestore
 
-from emps_control.bag import BagWriter, read_bag
+from emps_control.bag import BagWriter
+from emps_control.bag_reader import read_bag
 from emps_control.launching import ros_args
 
 N = 120

@@ -15,7 +15,7 @@ import time
 
 import pytest
 
-from emps_control.bag import read_bag
+from emps_control.bag_reader import read_bag
 from emps_control.nodes.recorder_node import TopicTally
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]

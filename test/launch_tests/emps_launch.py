@@ -97,7 +97,7 @@ class TestShutdown(unittest.TestCase):
         arguments = _arguments()
         if arguments.get("record") != "true":
             self.skipTest("record:=true not given")
-        from emps_control.bag import read_bag, read_metadata
+        from emps_control.bag_reader import read_bag, read_metadata
 
         path = arguments["output_dir"]
         self.assertTrue(read_metadata(path)["message_count"])
