@@ -7,7 +7,7 @@ import pathlib
 import numpy as np
 import pytest
 
-from emps_control import compensation, identify, rig
+from emps_control import compensation, identify, rig, rig_data, rig_params, rig_replay, rig_report
 from emps_control.config import load_params
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
@@ -29,13 +29,13 @@ def record():
 @pytest.fixture(scope="module")
 def data(record):
     """Read the benchmark recording."""
-    return rig.read_record(record)
+    return rig_data.read_record(record)
 
 
 @pytest.fixture(scope="module")
 def analysis(data):
     """Replay, observer check and LQG table on DATA_EMPS with the published parameters."""
-    result, sim = rig.analyse(data, rig.load_rig_config(), lqg=True)
+    result, sim = rig.analyse(data, rig_params.load_rig_config(), lqg=True)
     return result, sim
 
 
@@ -51,7 +51,7 @@ def test_replay_force_and_position_errors(analysis):
 def test_replay_tracks_like_the_rig(analysis):
     """The simulated rig controller's tracking error matches the measured 0.578 mm RMS."""
     replay = analysis[0]["replay"]
-    assert replay["tracking_rms_mm_measured"] == pytest.approx(rig.MEASURED_TRACKING_RMS_MM,
+    assert replay["tracking_rms_mm_measured"] == pytest.approx(rig_report.MEASURED_TRACKING_RMS_MM,
                                                                abs=5e-4)
     assert replay["tracking_rms_mm_simulated"] == pytest.approx(
         replay["tracking_rms_mm_measured"], rel=0.02)
@@ -84,8 +84,8 @@ def test_lqg_table_every_mode_stable(analysis):
 
 def test_mapping_is_a_rigid_body():
     """A constant voltage from rest gives the analytic rigid-body motion with friction."""
-    params = rig.RigParams.from_dict(rig.load_rig_config())
-    sim = rig.rig_simulator(params, 0.0, 0.0)
+    params = rig_params.RigParams.from_dict(rig_params.load_rig_config())
+    sim = rig_params.rig_simulator(params, 0.0, 0.0)
     volts, steps = 1.0, 500
     for _ in range(steps):
         sim.step(volts)
@@ -97,7 +97,7 @@ def test_mapping_is_a_rigid_body():
     truth = sim.truth()
     assert truth.carriage_position == pytest.approx(q, rel=1e-4)
     assert truth.carriage_velocity == pytest.approx(v, rel=1e-4)
-    assert rig.plant_params(params).gear_ratio == pytest.approx(1.0)
+    assert rig_params.plant_params(params).gear_ratio == pytest.approx(1.0)
 
 
 def test_cli_json_and_plots(data, tmp_path, capsys):
@@ -165,11 +165,11 @@ def test_bag_identify_then_replay(data, tmp_path):
     recovers the rig; ``emps_rig_replay --params`` with that file meets the targets on
     DATA_EMPS and replays the bag itself.
     """
-    params = rig.RigParams.from_dict(rig.load_rig_config())
+    params = rig_params.RigParams.from_dict(rig_params.load_rig_config())
     n = 7000
-    short = rig.RigData(t=data.t[:n], q_ref=data.q_ref[:n], q=data.q[:n], force=data.force[:n],
+    short = rig_data.RigData(t=data.t[:n], q_ref=data.q_ref[:n], q=data.q[:n], force=data.force[:n],
                         sample_period=data.sample_period, source="first 7 s")
-    sim = rig.replay(params, short)
+    sim = rig_replay.replay(params, short)
     bag = tmp_path / "rig_bag"
     _write_bag(bag, short.t, sim["q_true"], sim["motor_force"], short.q_ref)
 
@@ -182,7 +182,7 @@ def test_bag_identify_then_replay(data, tmp_path):
     assert identified["rig.coulomb_pos"] == pytest.approx(params.coulomb_pos, rel=0.05)
     assert identified["rig.offset"] == pytest.approx(params.offset, abs=0.5)
 
-    flat = rig.load_rig_config([out])
+    flat = rig_params.load_rig_config([out])
     assert flat["rig.mass"] == identified["rig.mass"]
     assert flat["lqg.friction_model.ms_pos_init"] == pytest.approx(identified["rig.coulomb_pos"])
 
@@ -206,18 +206,18 @@ def test_params_file_without_rig_keys_is_an_error(tmp_path, capsys):
     path.write_text("plant_sim:\n  ros__parameters:\n    friction:\n      viscous: 1.0e-4\n",
                     encoding="utf-8")
     with pytest.raises(ValueError, match="no rig parameters"):
-        rig.load_rig_config([path])
+        rig_params.load_rig_config([path])
     path.write_text("rig:\n  ros__parameters:\n    rig:\n      masss: 1.0\n", encoding="utf-8")
     with pytest.raises(ValueError, match="unknown rig parameter"):
-        rig.load_rig_config([path])
+        rig_params.load_rig_config([path])
     assert rig.main(["--data", str(tmp_path / "absent.csv")]) == 2
     assert "error" in capsys.readouterr().err
 
 
 def test_rig_params_are_validated():
     """Physically meaningless rig parameters are refused with the parameter's name."""
-    flat = rig.load_rig_config()
+    flat = rig_params.load_rig_config()
     for key, value in (("rig.mass", -1.0), ("drive.gain", 0.0), ("controller.delay_samples", -1),
                        ("simulator.coupling_resonance_hz", 100.0)):
         with pytest.raises(ValueError, match=key.split(".")[-1]):
-            rig.RigParams.from_dict({**flat, key: value})
+            rig_params.RigParams.from_dict({**flat, key: value})
