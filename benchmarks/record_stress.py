@@ -26,7 +26,7 @@ import time
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from emps_control import bag_reader, demo, launching  # noqa: E402
+from emps_control import bag_reader, demo_run, launching  # noqa: E402
 
 RUN_TIME = (0.2, 1.5)    # s of loop before the stop, drawn per cycle
 STOP_WAIT = 15.0         # s for a service to answer (~/stop drains, up to drain_timeout)
@@ -82,12 +82,12 @@ def cycle(env: dict, client: Caller, out: pathlib.Path, order: str,
     ``lockstep_timeout``, how long it waits for acknowledgements, is raised to cover it).
     """
     bag_dir = out / "bag"
-    overrides = demo.node_overrides("reversal", "injected", str(bag_dir))
+    overrides = demo_run.node_overrides("reversal", "injected", str(bag_dir))
     if pause:
         overrides["plant_sim"]["lockstep_timeout"] = 2.0 * pause
     with launching.node_group(env=env, log_dir=out / "logs") as group:
-        processes = {name: group.start(name, demo.node_arguments(name, overrides[name]),
-                                       name=name) for name in demo.NODE_NAMES}
+        processes = {name: group.start(name, demo_run.node_arguments(name, overrides[name]),
+                                       name=name) for name in demo_run.NODE_NAMES}
         # As emps_demo: start the plant once the recorder records every topic, and a margin
         # later, for the publishers' side of the new subscriptions to match too.
         if not processes["recorder"].wait_for_log("all topics found", 60.0):

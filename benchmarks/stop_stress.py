@@ -24,7 +24,7 @@ import time
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from emps_control import demo, launching  # noqa: E402
+from emps_control import demo_run, launching  # noqa: E402
 
 STOP_WAIT = 5.0       # s from SIGINT until a node counts as hung
 RUN_TIME = (0.1, 1.0)  # s of loop before the stop, drawn per cycle
@@ -49,11 +49,11 @@ def stop(processes: dict, order: str) -> dict[str, int]:
 
 def cycle(env: dict, out: pathlib.Path, order: str) -> dict[str, int]:
     """One start, run and stop of the four nodes; logs in ``out``."""
-    overrides = demo.node_overrides("reversal", "injected", str(out / "bag"))
+    overrides = demo_run.node_overrides("reversal", "injected", str(out / "bag"))
     overrides["plant_sim"]["autostart"] = True
     with launching.node_group(env=env, log_dir=out / "logs") as group:
-        processes = {name: group.start(name, demo.node_arguments(name, overrides[name]),
-                                       name=name) for name in demo.NODE_NAMES}
+        processes = {name: group.start(name, demo_run.node_arguments(name, overrides[name]),
+                                       name=name) for name in demo_run.NODE_NAMES}
         if not processes["plant_sim"].wait_for_log("started at", 60.0):
             raise RuntimeError(f"the loop did not start:\n{group.logs()[-3000:]}")
         time.sleep(random.uniform(*RUN_TIME))

@@ -1,6 +1,6 @@
 r"""One EMPS drive on a full ROS 2 install: ``ros2 launch emps_control emps.launch.py``.
 
-Starts what ``emps_demo`` starts for one run (``emps_control.demo.node_overrides``), with the
+Starts what ``emps_demo`` starts for one run (``emps_control.demo_run.node_overrides``), with the
 same parameter files and overrides: ``plant_sim`` (lockstep by default), ``reference_generator``,
 ``controller`` and, with ``record:=true``, the ``recorder``. Examples::
 

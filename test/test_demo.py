@@ -18,8 +18,9 @@ import time
 
 import pytest
 
-from emps_control import demo
+from emps_control import demo, demo_driver, demo_trace
 from emps_control.bag_reader import read_bag, read_metadata
+from emps_control.demo_run import NODE_NAMES
 from emps_control.evaluate import evaluate
 from emps_control.scenario import Setup
 
@@ -70,7 +71,7 @@ def _leftovers(out: pathlib.Path, domain: int) -> list[str]:
         except OSError:
             continue      # gone, or not ours to read
         in_domain = f"ROS_DOMAIN_ID={domain}".encode() in environ
-        is_node = any(name in cmdline for name in (*demo.NODE_NAMES, "emps_demo"))
+        is_node = any(name in cmdline for name in (*NODE_NAMES, "emps_demo"))
         if (in_domain and is_node) or str(out) in cmdline:
             found.append(f"{entry.name}: {cmdline}")
     return found
@@ -154,7 +155,7 @@ def test_bags_hold_every_sample(demo_run):
         assert pathlib.Path(run["bag"]) == bag
         assert read_metadata(bag)["message_count"] > 0
         messages = read_bag(bag)
-        topics = {f"/{t.lstrip('/')}" for t in demo.RECORDED_TOPICS}
+        topics = {f"/{t.lstrip('/')}" for t in demo_trace.RECORDED_TOPICS}
         assert topics <= set(messages)
         samples = run["samples"]
         period_ns = round(run["sample_period_s"] * 1e9)
@@ -235,7 +236,7 @@ def test_adaptation_converges_via_set_adapt(demo_run):
     assert last["ms_pos_nm"] != pytest.approx(adaptation["initial_ms_pos_nm"], rel=0.02)
     assert last["ms_pos_nm"] == pytest.approx(adaptation["offline_ms_pos_nm"], rel=0.02)
     assert last["ms_neg_nm"] == pytest.approx(adaptation["offline_ms_neg_nm"], rel=0.02)
-    series = demo.controller_state_series(pathlib.Path(adaptation["bag"]))
+    series = demo_trace.controller_state_series(pathlib.Path(adaptation["bag"]))
     assert series["adapt"].max() == 1.0 and series["adapt"][-1] == 0.0
     frozen = series["adapt"] == 0.0
     # after set_adapt(false), M_S+- stay where adaptation left them
@@ -293,6 +294,6 @@ def test_an_incomplete_bag_fails_the_run_loudly(monkeypatch, tmp_path):
         return {}, info, {}, {}
 
     monkeypatch.setattr(runner, "_record", record)
-    with pytest.raises(demo.DemoError, match=r"misses samples .*'command': \[412, 413\]"):
+    with pytest.raises(demo_driver.DemoError, match=r"misses samples .*'command': \[412, 413\]"):
         runner.scenario_run("reversal", MODE, "[1/1]")
     assert recordings == [f"reversal_{MODE}"]

@@ -18,7 +18,7 @@ import subprocess
 import pytest
 from ros2_cli import LAUNCH_TEST, interrupt
 
-from emps_control import demo, launching
+from emps_control import compensation, demo_run, launching
 from emps_control.config import load_params
 
 REPO = pathlib.Path(__file__).resolve().parent.parent
@@ -90,8 +90,8 @@ def test_executables_are_console_scripts(tree):
                 and isinstance(node.value, ast.Constant):
             executables.add(node.value.value)
     # the helper passes executable=<name>: the names come as string arguments of node(...)
-    executables |= {s for s in strings if s in set(demo.NODE_NAMES)}
-    assert set(demo.NODE_NAMES) <= executables
+    executables |= {s for s in strings if s in set(demo_run.NODE_NAMES)}
+    assert set(demo_run.NODE_NAMES) <= executables
     assert executables <= scripts, executables - scripts
 
 
@@ -155,7 +155,7 @@ def test_show_args_lists_every_argument_with_its_default(ros2_workspace):
     shown = dict(re.findall(r"'(\w+)':\n(?:.*\n)*?\s+\(default: '([^']*)'\)", result.stdout))
     assert REQUIRED_ARGUMENTS | {"record", "output_dir", "autostart"} <= set(shown), shown
     assert shown["timing_mode"] == "lockstep" and shown["record"] == "false"
-    assert shown["compensation"] in demo.compensation.NAMES
+    assert shown["compensation"] in compensation.NAMES
 
 
 @pytest.mark.ros
@@ -187,7 +187,7 @@ def test_launch_testing(ros2_workspace, tmp_path, arguments):
 def test_ctrl_c_ends_ros2_launch_with_code_0(ros2_workspace, tmp_path):
     """``ros2 launch`` of the disturbance run: overrides applied, Ctrl-C ends all with 0."""
     ws = ros2_workspace
-    expected = demo.node_overrides("disturbance", "linear")
+    expected = demo_run.node_overrides("disturbance", "linear")
     with launching.node_group(env=ws.env, log_dir=tmp_path) as group:
         launch = ws.start("launch", PACKAGE, "emps.launch.py", "namespace:=ctrl_c",
                           "compensation:=linear", "profile:=standstill", "step_force:=150",

@@ -1,0 +1,166 @@
+"""One run of ``emps_demo``: the four node processes, their parameters, driving and ending them."""
+
+from __future__ import annotations
+
+import pathlib
+import sys
+import threading
+import time
+
+from . import launching
+from .config import config_file
+from .demo_driver import DemoError, Driver
+from .scenario import DISTURBANCE_FORCE, DISTURBANCE_TIME
+
+NODE_NAMES = ("plant_sim", "reference_generator", "controller", "recorder")
+READY_TIMEOUT = 60.0      # s wall time for the nodes to start and discover each other
+# s wall time after discovery, for the publishers' side to match the recorder too (a lost
+# discovery message is repaired at the next heartbeat)
+MATCH_MARGIN = 2.0
+
+
+def log(message: str) -> None:
+    """Progress on stderr, so stdout stays the metrics table."""
+    print(f"[emps_demo] {message}", file=sys.stderr, flush=True)
+
+
+def profile_name(scenario: str) -> str:
+    """Return the reference generator profile of a scenario (disturbance: standstill)."""
+    return "standstill" if scenario == "disturbance" else scenario
+
+
+def node_overrides(scenario: str, mode: str, output_dir: str | None = None,
+                   timing_mode: str = "lockstep") -> dict[str, dict]:
+    """Parameter overrides per node for a run (``launch/emps.launch.py`` sets the same)."""
+    disturbance = scenario == "disturbance"
+    overrides = {
+        "plant_sim": {"timing_mode": timing_mode, "autostart": False,
+                      "disturbance.step_force": DISTURBANCE_FORCE if disturbance else 0.0,
+                      "disturbance.step_time": DISTURBANCE_TIME if disturbance else 0.0},
+        # the plant owns time: the others follow its /clock (their log lines in sim time)
+        "reference_generator": {"profile": profile_name(scenario), "autostart": True,
+                                "use_sim_time": True},
+        "controller": {"compensation": mode, "use_sim_time": True},
+        "recorder": {},
+    }
+    if output_dir:
+        overrides["recorder"]["output_dir"] = str(output_dir)
+    return overrides
+
+
+PARAM_FILES = {"plant_sim": "plant", "reference_generator": "reference", "controller": "controller",
+               "recorder": "recorder"}
+# Every drive's nodes follow its own clock: in the root namespace this is the identity.
+REMAPS = {"/clock": "clock"}
+
+
+def node_arguments(node: str, overrides: dict, namespace: str | None = None) -> list[str]:
+    """``--ros-args`` of one node: its parameter file, then the run's overrides."""
+    files = [config_file(PARAM_FILES[node])] if node in PARAM_FILES else []
+    return launching.ros_args(namespace=namespace, remaps=REMAPS, param_files=files,
+                              params=overrides)
+
+
+# Which nodes must be on which end of each topic before the plant may start.
+LOOP_MATCHES = (
+    ("/measurement", "pub", {"plant_sim"}),
+    ("/measurement", "sub", {"controller", "reference_generator", "recorder"}),
+    ("/reference", "pub", {"reference_generator"}),
+    ("/reference", "sub", {"controller", "recorder"}),
+    ("/command", "pub", {"controller"}),
+    ("/command", "sub", {"plant_sim", "recorder"}),
+)
+
+
+class Run:
+    """The four node processes of one run, and how to drive and end it."""
+
+    def __init__(self, group: launching.NodeGroup, driver: Driver, name: str, scenario: str,
+                 mode: str, bag_dir: pathlib.Path, extra: dict | None = None):
+        self.group, self.driver, self.name = group, driver, name
+        self.bag_dir = bag_dir
+        self.processes = {}
+        driver.plant_state = {}      # the last run's plant is gone; this one's state comes
+        overrides = node_overrides(scenario, mode, bag_dir)
+        for node, params in (extra or {}).items():
+            overrides[node].update(params)
+        for node in NODE_NAMES:   # the recorder last: it waits for the others' publishers
+            self.processes[node] = group.start(node, node_arguments(node, overrides[node]),
+                                               name=f"{name}.{node}")
+
+    def check_alive(self) -> None:
+        """Raise DemoError if a node has exited."""
+        for node, process in self.processes.items():
+            if not process.running:
+                raise DemoError(f"node {node} exited with {process.poll()}:\n"
+                                f"{process.log_text()[-3000:]}")
+
+    def wait_ready(self, timeout: float = READY_TIMEOUT) -> None:
+        """Wait until every loop topic is matched and the recorder records all its topics.
+
+        Matched as the graph shows it, and, for the plant's writers, as the plant reports it
+        (``Driver.unmatched_by_plant``).
+        """
+        deadline = time.monotonic() + timeout
+        recorder = self.processes["recorder"]
+        while True:
+            self.check_alive()
+            missing = [f"{kind} {topic}: {', '.join(sorted(need - have))}"
+                       for topic, kind, need in LOOP_MATCHES
+                       if not need <= (have := self.driver.node_names(topic, kind))]
+            recording = "all topics found" in recorder.log_text()
+            if not missing and recording:
+                missing = self.driver.unmatched_by_plant()
+                if not missing:
+                    break
+            if time.monotonic() > deadline:
+                raise DemoError(f"{self.name}: nodes not ready after {timeout:g} s "
+                                f"(missing {'; '.join(missing) or 'recorder topics'})\n"
+                                f"{self.group.logs()[-4000:]}")
+            self.driver.spin(0.1)
+        self.driver.spin(MATCH_MARGIN)
+
+    def wait_sample(self, k: int, period_ns: int, timeout: float) -> None:
+        """Spin until the plant has published sample ``k`` (so sample k-1 was answered)."""
+        deadline = time.monotonic() + timeout
+        next_check = 0.0
+        while self.driver.last_stamp_ns < k * period_ns:
+            if time.monotonic() > deadline:
+                raise DemoError(f"{self.name}: sample {k} not reached within {timeout:g} s "
+                                f"(at {self.driver.last_stamp_ns / period_ns:.0f})")
+            if time.monotonic() > next_check:
+                self.check_alive()
+                next_check = time.monotonic() + 0.5
+            self.driver.executor.spin_once(timeout_sec=0.05)
+
+    def wait_profile(self, state: str, timeout: float) -> None:
+        """Spin until the reference generator's ``profile_state`` is ``state``."""
+        deadline = time.monotonic() + timeout
+        while self.driver.profile_state != state:
+            if time.monotonic() > deadline:
+                raise DemoError(f"{self.name}: profile not {state} within {timeout:g} s "
+                                f"(is {self.driver.profile_state!r})")
+            self.check_alive()
+            self.driver.executor.spin_once(timeout_sec=0.05)
+
+    def finish(self) -> dict[str, int]:
+        """Stop the plant, let the last command through, finalise the bag, stop the others."""
+        codes = {"plant_sim": self.processes["plant_sim"].stop()}
+        self.driver.spin(0.3)
+        recorder = self.processes["recorder"]
+        try:
+            self.driver.trigger("/recorder/stop")
+            code = recorder.wait(10.0)
+        except DemoError as exc:
+            log(f"{self.name}: {exc}; stopping the recorder with SIGINT")
+            code = None
+        codes["recorder"] = recorder.stop() if code is None else code
+        # The other two at once (each stop waits for its process).
+        stoppers = {node: threading.Thread(
+            target=lambda n=node: codes.__setitem__(n, self.processes[n].stop()))
+            for node in ("controller", "reference_generator")}
+        for thread in stoppers.values():
+            thread.start()
+        for node, thread in stoppers.items():
+            thread.join()
+        return codes
