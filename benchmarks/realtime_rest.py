@@ -26,7 +26,9 @@ ROOT = pathlib.Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from emps_control import launching  # noqa: E402
-from emps_control.demo import Driver, Run, _fill, bag_trace  # noqa: E402
+from emps_control.demo_driver import Driver  # noqa: E402
+from emps_control.demo_run import Run  # noqa: E402
+from emps_control.demo_trace import bag_trace, fill  # noqa: E402
 from emps_control.evaluate import evaluate  # noqa: E402
 from emps_control.scenario import Setup, metrics  # noqa: E402
 
@@ -76,7 +78,7 @@ def realtime_run(driver, env, out: pathlib.Path, setup: Setup, scenario: str, mo
     data["ref_position"][lost] = planned["position"][lost]
     data["ref_velocity"][lost] = planned["velocity"][lost]
     for key in ("u_servo", "measured_position", "position", "motor_velocity"):
-        data[key] = _fill(data[key])
+        data[key] = fill(data[key])
     data["error"] = data["ref_position"] - data["measured_position"]
     values = metrics(scenario, profile, data, setup.plant.encoder_resolution)
     return values, info["plant_state"], gaps, samples

@@ -38,7 +38,7 @@ def count_value(values: dict, key: str) -> int:
     return int(value) if math.isfinite(value) else -1
 
 
-def _fill(values: np.ndarray) -> np.ndarray:
+def fill(values: np.ndarray) -> np.ndarray:
     """Forward-fill NaNs (then back-fill the start), for signals not stamped every sample."""
     out = values.copy()
     valid = np.flatnonzero(np.isfinite(out))
@@ -126,7 +126,7 @@ def bag_trace(path, samples: int, period: float) -> tuple[dict, dict]:
                                   ("reference", "ref_position"), ("ground_truth", "position"),
                                   ("controller_state", "x_ed"))}
     for key in ("x_ed", "m_frs", "ms_pos", "ms_neg"):
-        data[key] = _fill(data[key])
+        data[key] = fill(data[key])
     data["error"] = data["ref_position"] - data["measured_position"]
     plant_state = bag.get("/plant_state")
     info = {"counts": {topic.lstrip("/"): series.count for topic, series in bag.items()},
