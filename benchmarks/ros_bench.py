@@ -24,7 +24,7 @@ import recorder_bench  # noqa: E402
 PROBE = Path(__file__).resolve().parent / "ros_probe.py"
 PYTHON = sys.executable
 NODES = ("plant_sim", "reference_generator", "controller")
-NODE_MODULES = {"plant_sim": ROOT / "emps_plant_sim" / "node.py",
+NODE_MODULES = {"plant_sim": ROOT / "emps_control" / "nodes" / "plant_node.py",
                 "reference_generator": ROOT / "emps_control" / "nodes" / "reference_node.py",
                 "controller": ROOT / "emps_control" / "nodes" / "controller_node.py"}
 

@@ -1,5 +1,8 @@
 """Find the package's files and load its ROS 2 parameter files (nodes and tools share them).
 
+The plant's parameters (``config/plant.yaml``) are loaded here, not in ``emps_plant_sim``: the
+files are this package's, the physics only validates what it is given.
+
 Also where the shipped EMPS benchmark record is (``data/emps_benchmark``).
 """
 
@@ -9,6 +12,8 @@ import os
 import pathlib
 
 import yaml
+
+from emps_plant_sim.params import PARAMETER_NAMES, PlantParams
 
 PACKAGE = "emps_control"
 _SOURCE_ROOT = pathlib.Path(__file__).resolve().parent.parent
@@ -82,3 +87,9 @@ def load_config(name: str, node_name: str, overrides=()) -> dict:
             raise ValueError(f"{path}: unknown parameter(s) for {node_name}: {', '.join(unknown)}")
         params.update(extra)
     return params
+
+
+def load_plant_params(overrides=()) -> PlantParams:
+    """Plant parameters from config/plant.yaml, updated by override parameter files."""
+    flat = load_config("plant", "plant_sim", overrides)
+    return PlantParams.from_dict({k: v for k, v in flat.items() if k in PARAMETER_NAMES})

@@ -50,7 +50,7 @@ FALLBACK_ENTRY_POINTS = {
     "recorder": "emps_control.nodes.recorder_node:main",
     "controller": "emps_control.nodes.controller_node:main",
     "reference_generator": "emps_control.nodes.reference_node:main",
-    "plant_sim": "emps_plant_sim.node:main",
+    "plant_sim": "emps_control.nodes.plant_node:main",
 }
 
 _domain_id: int | None = None

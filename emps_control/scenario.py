@@ -11,10 +11,10 @@ import dataclasses
 
 import numpy as np
 
-from emps_plant_sim.params import PlantParams, load_plant_params
+from emps_plant_sim.params import PlantParams
 from emps_plant_sim.simulator import PlantSimulator
 
-from .config import load_config
+from .config import load_config, load_plant_params
 from .controller import Controller
 from .design import DesignSettings, design
 from .friction_model import FrictionModel, FrictionModelParams

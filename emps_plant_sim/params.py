@@ -221,11 +221,3 @@ class PlantParams:
             "breakaway_neg": self.breakaway_neg + (self.wheel_breakaway if wheel else 0.0),
             "viscous": self.viscous + (self.wheel_viscous if wheel else 0.0),
         }
-
-
-def load_plant_params(overrides=()) -> PlantParams:
-    """Plant parameters from config/plant.yaml, updated by override parameter files."""
-    from emps_control.config import load_config
-
-    flat = load_config("plant", "plant_sim", overrides)
-    return PlantParams.from_dict({k: v for k, v in flat.items() if k in _FIELDS})

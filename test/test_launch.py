@@ -36,8 +36,7 @@ def _console_scripts() -> set[str]:
 
 
 def _node_module(executable: str):
-    from emps_control.nodes import controller_node, recorder_node, reference_node
-    from emps_plant_sim import node as plant_node
+    from emps_control.nodes import controller_node, plant_node, recorder_node, reference_node
 
     return {"plant_sim": plant_node, "reference_generator": reference_node,
             "controller": controller_node, "recorder": recorder_node}[executable]

@@ -20,8 +20,8 @@ REPO = pathlib.Path(__file__).resolve().parent.parent
 PACKAGE = "emps_control"
 
 EXECUTABLES = {
-    "plant_sim": "emps_plant_sim.node:main",
-    "emps_plant_report": "emps_plant_sim.report:main",
+    "plant_sim": "emps_control.nodes.plant_node:main",
+    "emps_plant_report": "emps_control.plant_report:main",
     "reference_generator": "emps_control.nodes.reference_node:main",
     "controller": "emps_control.nodes.controller_node:main",
     "recorder": "emps_control.nodes.recorder_node:main",

@@ -20,14 +20,13 @@ import pytest
 import scipy.linalg
 import scipy.signal
 
-from emps_control.config import load_config
+from emps_control.config import load_config, load_plant_params
 from emps_plant_sim.friction import Friction
 from emps_plant_sim.model import linear_model, mechanics_matrices
 from emps_plant_sim.params import (
     PARAMETER_NAMES,
     PlantParamError,
     PlantParams,
-    load_plant_params,
 )
 from emps_plant_sim.report import FIGURES, mechanics_response, plant_figures
 from emps_plant_sim.simulator import PlantSimulator
@@ -656,7 +655,7 @@ def test_linear_model_motor_torque_is_the_current_loop_lag(params):
 def _report(*args: str, cwd) -> subprocess.CompletedProcess:
     script = BIN / "emps_plant_report"
     command = [str(script)] if script.is_file() else [
-        sys.executable, "-m", "emps_plant_sim.report"]
+        sys.executable, "-m", "emps_control.plant_report"]
     return subprocess.run([*command, *args], cwd=cwd, capture_output=True, text=True,
                           timeout=120, stdin=subprocess.DEVNULL)
 

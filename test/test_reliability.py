@@ -1073,7 +1073,7 @@ def test_plausible_limits_follow_from_the_plant():
     The defaults against config/reference.yaml's sizing (1.23 m/s^2, from rounded figures),
     and both move with the drive's parameters.
     """
-    from emps_plant_sim.params import load_plant_params
+    from emps_control.config import load_plant_params
 
     p = load_plant_params()
     assert p.max_load_force == pytest.approx(0.1575 / (0.004 / (2 * math.pi)))   # 247 N
@@ -1096,7 +1096,7 @@ def test_parameter_ranges_are_derived_from_the_plant(nodes, ros_node, spin_until
     """
     from rcl_interfaces.srv import DescribeParameters
 
-    from emps_plant_sim.params import load_plant_params
+    from emps_control.config import load_plant_params
 
     plant = load_plant_params()
     force, accel, torque = (4 * plant.max_load_force, plant.max_acceleration,
@@ -1274,7 +1274,7 @@ STALLING_PLANT = """
 import sys, time
 from sensor_msgs.msg import JointState
 from emps_control.nodes.common import LOOP_QOS, LOOP_READ_QOS, run_node
-from emps_plant_sim.node import PlantNodeError, PlantSimNode
+from emps_control.nodes.plant_node import PlantNodeError, PlantSimNode
 
 class Stalling(PlantSimNode):
     def __init__(self):

@@ -71,6 +71,7 @@ from std_srvs.srv import SetBool, Trigger
 from trajectory_msgs.msg import JointTrajectory
 
 from emps_control import compensation as comp
+from emps_control.config import load_plant_params
 from emps_control.controller import ControllerOutput
 from emps_control.design import DesignError, DesignSettings, design
 from emps_control.friction_model import FrictionModelError, FrictionModelParams
@@ -105,7 +106,7 @@ from emps_control.nodes.supervisor import (
 )
 from emps_control.reference import ReferenceSample
 from emps_control.scenario import Setup
-from emps_plant_sim.params import PlantParamError, load_plant_params
+from emps_plant_sim.params import PlantParamError
 
 NODE_NAME = "controller"
 CONFIG = "controller"

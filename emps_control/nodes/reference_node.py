@@ -49,6 +49,7 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
+from emps_control.config import load_plant_params
 from emps_control.nodes.common import (
     LOOP_QOS,
     LOOP_READ_QOS,
@@ -79,7 +80,7 @@ from emps_control.reference import (
     ReferenceSample,
     build_profile,
 )
-from emps_plant_sim.params import PlantParamError, load_plant_params
+from emps_plant_sim.params import PlantParamError
 
 NODE_NAME = "reference_generator"
 CONFIG = "reference"

@@ -142,9 +142,8 @@ from emps_control.nodes.common import (
     stamp_of,
 )
 from emps_control.nodes.common import kv as _kv
-
-from .params import PARAMETER_NAMES, PlantParamError, PlantParams
-from .simulator import PlantSimulator
+from emps_plant_sim.params import PARAMETER_NAMES, PlantParamError, PlantParams
+from emps_plant_sim.simulator import PlantSimulator
 
 NODE_NAME = "plant_sim"
 CONFIG = "plant"
