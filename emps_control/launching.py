@@ -40,8 +40,9 @@ import threading
 import time
 from typing import Iterable, Iterator, Mapping, Sequence
 
+from emps_control.nodes import STACK_DUMP_SIGNAL
+
 DOMAIN_ID_RANGE = (1, 100)
-STACK_DUMP_SIGNAL = signal.SIGUSR1   # a node logs its threads' stacks on it (nodes.common)
 STACK_DUMP_WAIT = 0.5                # s given to write them before SIGKILL
 PACKAGE = "emps_control"
 PACKAGE_ROOT = pathlib.Path(__file__).resolve().parent.parent

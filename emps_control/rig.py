@@ -68,7 +68,7 @@ import scipy.linalg
 import scipy.signal
 
 from emps_plant_sim.params import PlantParams
-from emps_plant_sim.simulator import SLIP, STICK, PlantSimulator
+from emps_plant_sim.simulator import PlantSimulator
 
 from . import compensation as comp
 from . import identify
@@ -251,14 +251,11 @@ def rig_simulator(rig: RigParams, position: float, velocity: float,
     """Build a simulator of the rig at ``position`` (m), moving at ``velocity`` (m/s).
 
     The plant starts sliding in the direction of a non-zero velocity (sticking at zero), with
-    the motor force state at ``force`` (N) and the offset as the load force. Its first
-    ``measure()`` still refers to the reset state: use the measured position for sample 0.
+    the motor force state at ``force`` (N) and the offset as the load force.
     """
     sim = PlantSimulator(plant_params(rig))
     sim.load_force = rig.offset
-    sim.x = np.array([force, position, velocity, position, velocity], dtype=float)
-    sim.direction = int(np.sign(velocity))
-    sim.mode = SLIP if sim.direction else STICK
+    sim.set_state([force, position, velocity, position, velocity], int(np.sign(velocity)))
     return sim
 
 

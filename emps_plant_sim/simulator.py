@@ -152,6 +152,27 @@ class PlantSimulator:
         self._rng = np.random.default_rng(self._seed)
         self._measurement = self._measure()
 
+    def set_state(self, x, direction: int) -> None:
+        """Put the drive in the state ``x``, sliding in ``direction`` (+1, -1) or sticking (0).
+
+        ``x`` is ``[M_m, phi_m, omega_m, phi_l, omega_l]`` (N m, rad, rad/s, rad, rad/s), as
+        :attr:`x`: for a replay that starts from a recorded state instead of rest. A sticking
+        screw is at rest; a sliding one does not move against its direction. The sensors are
+        read anew at that state (a noise draw, if any); time, commands and load force stay.
+        A state that breaks a rule raises ``ValueError`` and changes nothing.
+        """
+        state = np.array(x, dtype=float)
+        if state.shape != (5,) or not np.isfinite(state).all():
+            raise ValueError(f"state must be 5 finite numbers, got {x!r}")
+        if direction not in (-1, 0, 1):
+            raise ValueError(f"direction must be -1, 0 or 1, got {direction!r}")
+        if (state[4] != 0.0) if direction == 0 else (direction * state[4] < 0.0):
+            raise ValueError(f"screw velocity {state[4]!r} contradicts direction {direction}")
+        self.x = state
+        self.direction = int(direction)
+        self.mode = SLIP if direction else STICK
+        self._measurement = self._measure()
+
     @property
     def time(self) -> float:
         """Simulated time in s (an integer number of samples, free of drift)."""

@@ -1,6 +1,7 @@
 """The package's dependency arrows run one way, read from the source (``ast``, nothing executed).
 
 - ``emps_plant_sim`` is pure physics: none of its modules imports ``emps_control``.
+- The nodes do not import the process launcher (``emps_control.launching``).
 - The core imports no ROS client library (``rclpy``) nor ROS interface packages
   (``*_msgs``, ``*_srvs``, ``*_interfaces``), so the controller, the offline tools and the plant
   run and are tested without a ROS graph. The core is every module of both packages except the
@@ -29,18 +30,28 @@ def _modules(package: str) -> list[pathlib.Path]:
 
 
 def _imported(path: pathlib.Path) -> set[str]:
-    """Top-level names of the absolute imports in ``path`` (relative ones stay in the package)."""
+    """Dotted names of the absolute imports in ``path``, each with its parents.
+
+    ``from a.b import c`` gives ``a``, ``a.b`` and ``a.b.c`` (``c`` may be a module); relative
+    imports stay inside their package and are left out.
+    """
     names = set()
     for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"), filename=str(path))):
         if isinstance(node, ast.Import):
-            names.update(alias.name.split(".")[0] for alias in node.names)
+            dotted = [alias.name for alias in node.names]
         elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
-            names.add(node.module.split(".")[0])
+            dotted = [f"{node.module}.{alias.name}" for alias in node.names]
+        else:
+            continue
+        for name in dotted:
+            parts = name.split(".")
+            names.update(".".join(parts[:end]) for end in range(1, len(parts) + 1))
     return names
 
 
 def _is_ros(name: str) -> bool:
-    return name == "rclpy" or name.endswith(ROS_INTERFACE_SUFFIXES)
+    top = name.split(".")[0]
+    return top == "rclpy" or top.endswith(ROS_INTERFACE_SUFFIXES)
 
 
 def _core_modules() -> list[pathlib.Path]:
@@ -54,7 +65,8 @@ def test_the_walk_sees_every_kind_of_import(tmp_path):
     source = tmp_path / "probe.py"
     source.write_text("import os.path\nfrom . import sibling\n"
                       "def f():\n    from rclpy.node import Node\n    import sensor_msgs.msg\n")
-    assert _imported(source) == {"os", "rclpy", "sensor_msgs"}
+    assert _imported(source) == {"os", "os.path", "rclpy", "rclpy.node", "rclpy.node.Node",
+                                 "sensor_msgs", "sensor_msgs.msg"}
 
 
 @pytest.mark.parametrize("path", _modules("emps_plant_sim"),
@@ -68,6 +80,13 @@ def test_plant_sim_imports_nothing_of_emps_control(path):
 def test_core_modules_import_no_ros_client_library(path):
     """Outside the ROS side nothing imports rclpy or a ROS interface package."""
     assert sorted(name for name in _imported(path) if _is_ros(name)) == []
+
+
+@pytest.mark.parametrize("path", _modules("emps_control/nodes"),
+                         ids=lambda p: str(p.relative_to(REPO)))
+def test_nodes_do_not_import_the_process_launcher(path):
+    """The launcher starts nodes for tests, demo and benchmarks; a node needs none of it."""
+    assert "emps_control.launching" not in _imported(path)
 
 
 def test_the_exempt_tool_does_import_ros():

@@ -404,7 +404,7 @@ def test_mechanical_energy_decays_without_input(params, viscous):
     """
     q = params.replace(**dict(FRICTIONLESS, **{"friction.viscous": viscous}))
     sim = PlantSimulator(q)
-    sim.x = np.array([0.0, 2e-3, 0.0, -1e-3, 0.0])     # twisted by 3 mrad, at rest
+    sim.set_state([0.0, 2e-3, 0.0, -1e-3, 0.0], 0)     # twisted by 3 mrad, at rest
     e0 = 0.5 * q.stiffness * 3e-3**2
     run = _run(sim, np.zeros(300))
     energy = np.concatenate([[e0], _energy(q, run)])
@@ -522,6 +522,60 @@ def test_same_manoeuvre_gives_bit_identical_trajectories(params):
     for name in first:
         assert np.array_equal(first[name], second[name]), name
         assert np.array_equal(first[name], third[name]), name
+
+
+# ============================================================================ set state
+def test_a_set_state_continues_like_the_run_it_was_taken_from(params):
+    """A fresh plant set to a sliding run's state goes on bit for bit as that run does.
+
+    Without command delay only the present command acts, so state and direction are all
+    that carry over from one sample to the next.
+    """
+    q = params.replace(**IDEAL_TACHO, **{"amplifier.command_delay": 0.0})
+    u = _manoeuvre(1.0, 0.3)
+    whole = _run(PlantSimulator(q), u)
+    split = 1 + int(np.flatnonzero(~whole["sticking"][200:] & (whole["screw_velocity"][200:]
+                                                                 != 0.0))[0]) + 200
+    source = PlantSimulator(q)
+    _run(source, u[:split])                          # at the state after sample split - 1
+    copy = PlantSimulator(q)
+    copy.set_state(source.x, int(np.sign(source.truth().screw_velocity)))
+    assert copy.truth()[1:] == source.truth()[1:]      # all but the time
+    assert copy.measure() == source.measure()           # the sensors read the new state
+    continued = _run(copy, u[split:])
+    for name in continued:
+        assert np.array_equal(continued[name], whole[name][split:]), name
+
+
+def test_a_set_state_sticks_or_slides_as_its_direction_says(params):
+    """Direction 0 is a sticking screw that holds; +1 a sliding one that friction stops."""
+    sim = PlantSimulator(params)
+    sim.set_state([0.0, 0.01, 0.0, 0.01, 0.0], 0)
+    assert sim.truth().sticking and sim.measure().carriage_position == pytest.approx(
+        params.gear_ratio * 0.01, abs=params.encoder_resolution)
+    run = _run(sim, np.zeros(50))
+    assert np.all(run["sticking"]) and np.all(run["screw_velocity"] == 0.0)
+    sim.set_state([0.0, 0.0, 5.0, 0.0, 5.0], 1)
+    assert not sim.truth().sticking and sim.truth().screw_velocity == 5.0
+    run = _run(sim, np.zeros(2000))
+    assert np.all(run["screw_velocity"] >= 0.0) and run["sticking"][-1]
+
+
+@pytest.mark.parametrize(("state", "direction"), [
+    ([0.0, 0.0, 0.0, 0.0], 0),                       # four numbers
+    ([0.0, 0.0, 0.0, math.nan, 0.0], 0),             # not finite
+    ([0.0, 0.0, 1.0, 0.0, 1.0], 2),                  # no such direction
+    ([0.0, 0.0, 1.0, 0.0, 1.0], 0),                  # sticking but moving
+    ([0.0, 0.0, -1.0, 0.0, -1.0], 1),                # sliding against its direction
+])
+def test_a_bad_state_is_refused_and_changes_nothing(params, state, direction):
+    """A state that breaks a rule raises ValueError; the plant is as it was."""
+    sim = PlantSimulator(params)
+    _run(sim, np.full(300, 3.0))
+    before = (sim.truth(), sim.measure())
+    with pytest.raises(ValueError):
+        sim.set_state(state, direction)
+    assert (sim.truth(), sim.measure()) == before
 
 
 # ============================================================================ bad parameters

@@ -28,7 +28,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from emps_control.config import load_config
-from emps_control.launching import STACK_DUMP_SIGNAL
+from emps_control.nodes import STACK_DUMP_SIGNAL
 
 try:  # rclpy 7.1.6 (the pinned Jazzy wheels) has it; older Jazzy releases may not
     from rclpy.experimental import EventsExecutor
