@@ -44,16 +44,16 @@ class Observer:
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.executors import SingleThreadedExecutor
-        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
         from rclpy.signals import SignalHandlerOptions
         from sensor_msgs.msg import JointState
+
+        from emps_control.nodes.common import reliable_qos
 
         self.context = rclpy.Context()
         rclpy.init(context=self.context, domain_id=domain_id,
                    signal_handler_options=SignalHandlerOptions.NO)
         self.node = rclpy.create_node("kill_stress", context=self.context)
-        latched = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
-                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        latched = reliable_qos(10, transient_local=True)
         self.lock = threading.Lock()
         self.state: dict = {}
         self.last_arrival: float | None = None
@@ -61,8 +61,7 @@ class Observer:
         self.freezes: list[float] = []
         self.node.create_subscription(DiagnosticArray, "plant_state", self._on_state, latched)
         self.node.create_subscription(JointState, "measurement", self._on_measurement,
-                                      QoSProfile(depth=100,
-                                                 reliability=ReliabilityPolicy.RELIABLE))
+                                      reliable_qos(100))
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self.thread = threading.Thread(target=self._spin, daemon=True)

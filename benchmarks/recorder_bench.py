@@ -20,7 +20,8 @@ from pathlib import Path
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
-from common import VENV_BIN, Proc, cpu_seconds, log, processes  # noqa: E402,I001
+from common import VENV_BIN, cpu_seconds, log  # noqa: E402,I001
+from emps_control import launching  # noqa: E402
 
 TOPICS = tuple(f"flood{i}" for i in range(6))
 
@@ -68,17 +69,15 @@ def recorder_throughput(env: dict, logs: Path, count: int = 60000) -> dict:
 
     bag = logs / "recorder_throughput_bag"
     topics = "[" + ", ".join(TOPICS) + "]"
-    with processes() as procs:
-        recorder = Proc([str(VENV_BIN / "recorder"), "--ros-args", "-p", f"topics:={topics}",
-                         "-p", f"output_dir:={bag}", "-p", "progress_period:=0.0"], env,
-                        logs / "recorder_throughput.log", "recorder")
-        procs.append(recorder)
-        publisher = Proc([sys.executable, __file__, "flood", str(count)], env,
-                         logs / "recorder_flood.log", "flood")
-        procs.append(publisher)
+    with launching.node_group(env=env, log_dir=logs) as group:
+        recorder = group.start(VENV_BIN / "recorder", [
+            "--ros-args", "-p", f"topics:={topics}", "-p", f"output_dir:={bag}",
+            "-p", "progress_period:=0.0"], name="recorder_throughput")
+        publisher = group.start(sys.executable, [__file__, "flood", str(count)],
+                                name="recorder_flood")
         cpu_start, wall_start = None, None
         deadline = time.monotonic() + 180.0
-        while publisher.alive() and time.monotonic() < deadline:
+        while publisher.running and time.monotonic() < deadline:
             if cpu_start is None and "all topics found" in recorder.log_text():
                 cpu_start, wall_start = cpu_seconds(recorder.pid), time.monotonic()
             time.sleep(0.1)

@@ -18,7 +18,8 @@ from pathlib import Path
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
-from common import ROOT, VENV_BIN, Proc, cpu_seconds, log, processes, ros_bench_env  # noqa: E402,I001
+from common import ROOT, VENV_BIN, cpu_seconds, log, peak_rss_mb, ros_bench_env  # noqa: E402,I001
+from emps_control import launching  # noqa: E402
 import recorder_bench  # noqa: E402
 
 PROBE = Path(__file__).resolve().parent / "ros_probe.py"
@@ -27,6 +28,11 @@ NODES = ("plant_sim", "reference_generator", "controller")
 NODE_MODULES = {"plant_sim": ROOT / "emps_control" / "nodes" / "plant_node.py",
                 "reference_generator": ROOT / "emps_control" / "nodes" / "reference_node.py",
                 "controller": ROOT / "emps_control" / "nodes" / "controller_node.py"}
+
+
+def _start(group: launching.NodeGroup, command: list[str], name: str) -> launching.NodeProcess:
+    """Start ``command`` in ``group``, its output in ``<log_dir>/<name>.log``."""
+    return group.start(command[0], command[1:], name=name)
 
 
 def _json_line(text: str):
@@ -40,10 +46,10 @@ def _json_line(text: str):
     return None
 
 
-def _wait(proc: Proc, timeout: float, watch=None) -> bool:
+def _wait(proc: launching.NodeProcess, timeout: float, watch=None) -> bool:
     """Wait for ``proc`` to exit; meanwhile append (monotonic, {name: CPU s}) of ``watch``."""
     deadline = time.monotonic() + timeout
-    while proc.alive():
+    while proc.running:
         if time.monotonic() > deadline:
             return False
         if watch is not None:
@@ -65,10 +71,10 @@ def _cpu_in_window(series, window):
             for name in start[1] if start[1][name] is not None and end[1].get(name) is not None}
 
 
-def _wait_for_log(proc: Proc, text: str, timeout: float) -> bool:
+def _wait_for_log(proc: launching.NodeProcess, text: str, timeout: float) -> bool:
     deadline = time.monotonic() + timeout
     while text not in proc.log_text():
-        if time.monotonic() > deadline or not proc.alive():
+        if time.monotonic() > deadline or not proc.running:
             return False
         time.sleep(0.1)
     return True
@@ -114,16 +120,13 @@ def pingpong(env: dict, logs: Path, warmup: float = 2.0, duration: float = 10.0,
     """Measure (a): round trips/s of two bare rclpy processes with the loop's types and QoS."""
     extra = [executor]
     tag = f"{executor}{'_fifo' if prefix else ''}"
-    with processes() as procs:
-        pong = Proc([*prefix, PYTHON, str(PROBE), "pong", *extra], env,
-                    logs / f"pong_{tag}.log", "pong")
-        procs.append(pong)
-        ping = Proc([*prefix, PYTHON, str(PROBE), "ping", str(warmup), str(duration), *extra],
-                    env, logs / f"ping_{tag}.log", "ping")
-        procs.append(ping)
+    with launching.node_group(env=env, log_dir=logs) as group:
+        pong = _start(group, [*prefix, PYTHON, str(PROBE), "pong", *extra], f"pong_{tag}")
+        ping = _start(group, [*prefix, PYTHON, str(PROBE), "ping", str(warmup), str(duration),
+                              *extra], f"ping_{tag}")
         series = []
         finished = _wait(ping, warmup + duration + 60.0, ({"pong": pong}, series))
-        rss = {"pong": pong.peak_rss_mb()}
+        rss = {"pong": peak_rss_mb(pong.pid)}
         result = _json_line(ping.log_text())
         if not finished or result is None:
             return {"error": "ping did not finish", "log": ping.log_text()[-2000:]}
@@ -146,7 +149,7 @@ def node_loop(env: dict, logs: Path, mode: str, warmup: float, duration: float,
     starts once it records every topic, and its bag's counts and losses are in ``recording``.
     """
     tag = f"{tag or mode}_"
-    with processes() as procs:
+    with launching.node_group(env=env, log_dir=logs) as group:
         started = {}
         common = ["--ros-args", "-p", f"executor:={executor}"]
         plant_args = [*common, "-p", f"timing_mode:={mode}", "-p", "autostart:=false"]
@@ -158,21 +161,17 @@ def node_loop(env: dict, logs: Path, mode: str, warmup: float, duration: float,
         if record:
             nodes.append(("recorder", [*common, "-p", f"output_dir:={bag}"]))
         for name, args in nodes:    # the recorder is no real-time process: never prefixed
-            started[name] = Proc([*(prefix if name != "recorder" else ()),
-                                  str(VENV_BIN / name), *args], env,
-                                 logs / f"{tag}{name}.log", name)
-            procs.append(started[name])
+            started[name] = _start(group, [*(prefix if name != "recorder" else ()),
+                                           str(VENV_BIN / name), *args], f"{tag}{name}")
         if record and not _wait_for_log(started["recorder"], "all topics found", 60.0):
             return {"error": "the recorder did not find its topics",
                     "log": started["recorder"].log_text()[-1500:]}
         monitor_args = ["monitor", str(warmup), str(duration), "start", executor]
-        monitor = Proc([PYTHON, str(PROBE), *monitor_args], env, logs / f"{tag}monitor.log",
-                       "monitor")
-        procs.append(monitor)
+        monitor = _start(group, [PYTHON, str(PROBE), *monitor_args], f"{tag}monitor")
         series = []
         finished = _wait(monitor, warmup + duration + 90.0, (started, series))
-        rss = {name: proc.peak_rss_mb() for name, proc in started.items()}
-        alive = {name: proc.alive() for name, proc in started.items()}
+        rss = {name: peak_rss_mb(proc.pid) for name, proc in started.items()}
+        alive = {name: proc.running for name, proc in started.items()}
         result = _json_line(monitor.log_text()) if finished else None
         codes = {}
         for name, proc in started.items():

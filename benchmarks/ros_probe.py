@@ -16,7 +16,8 @@ Roles (first argument):
     controller are connected (plant started with ``autostart:=false``). The window of DURATION
     s begins WARMUP s after the first ``plant_state`` that says ``running``.
 
-All loop topics use the nodes' QoS: reliable, volatile, writers keep last 1000, readers 10.
+All loop topics use the nodes' QoS (``nodes.common``): reliable, volatile, writers keep last
+1000, readers 10.
 Every role spins on rclpy's ``EventsExecutor`` (rclpy.experimental), as the nodes do by
 default; a trailing ``single_threaded`` argument runs it on the ``SingleThreadedExecutor`` of
 ``rclpy.spin``.
@@ -34,24 +35,14 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
-LOOP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
-                      reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
-LOOP_READ_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
-                           reliability=ReliabilityPolicy.RELIABLE,
-                           durability=DurabilityPolicy.VOLATILE)
-STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                       reliability=ReliabilityPolicy.RELIABLE,
-                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
+from emps_control.nodes.common import LOOP_QOS, LOOP_READ_QOS, STATE_QOS
+from emps_control.nodes.stamps import ns_of
+
 NAN = float("nan")
 PERIOD_NS = 1_000_000
-
-
-def _ns(stamp) -> int:
-    return stamp.sec * 1_000_000_000 + stamp.nanosec
 
 
 def _percentile(values, q):
@@ -121,7 +112,7 @@ class Ping(Node):
             self._send()      # lost before the match completed: send again
 
     def _on_command(self, msg: JointState) -> None:
-        if _ns(msg.header.stamp) != self.k * PERIOD_NS:
+        if ns_of(msg.header.stamp) != self.k * PERIOD_NS:
             return
         now = time.perf_counter()
         elapsed = now - self.started
@@ -222,7 +213,7 @@ class Monitor(Node):
                 self.states.append((now - self.t0, values))
 
     def _on_measurement(self, msg: JointState, info) -> None:
-        stamp = _ns(msg.header.stamp)
+        stamp = ns_of(msg.header.stamp)
         self.last_meas_stamp = max(self.last_meas_stamp, stamp)
         self.meas_source[stamp] = info.get("source_timestamp") or 0
         self.meas_recv[stamp] = info.get("received_timestamp") or time.time_ns()
@@ -232,7 +223,7 @@ class Monitor(Node):
                 self.meas_recv.pop(old, None)
 
     def _on_command(self, msg: JointState, info) -> None:
-        stamp = _ns(msg.header.stamp)
+        stamp = ns_of(msg.header.stamp)
         received = info.get("received_timestamp") or time.time_ns()
         source = self.meas_source.get(stamp)
         if not self.in_window() or source is None:

@@ -32,6 +32,7 @@ import control
 import numpy as np
 import scipy.linalg
 
+from emps_plant_sim.checks import is_finite_number
 from emps_plant_sim.model import LinearModel, linear_model
 from emps_plant_sim.params import PlantParams
 
@@ -66,8 +67,7 @@ class DesignSettings:
             if name not in flat:
                 raise DesignError(f"controller parameter '{name}' is missing")
             value = flat[name]
-            if isinstance(value, bool) or not isinstance(value, (int, float)) \
-                    or not math.isfinite(value) or value < low or (strict and value == low):
+            if not is_finite_number(value) or value < low or (strict and value == low):
                 raise DesignError(f"controller parameter '{name}' = {value!r}: must be a "
                                   f"finite number {'>' if strict else '>='} {low:g}")
             return float(value)

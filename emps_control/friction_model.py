@@ -5,6 +5,8 @@ from __future__ import annotations
 import dataclasses
 import math
 
+from emps_plant_sim.checks import is_finite_number
+
 
 class FrictionModelError(ValueError):
     """A friction model parameter is invalid."""
@@ -35,7 +37,7 @@ class FrictionModelParams:
             "adaptation_time_constant", "enable", "adapt")}
         for name in ("ms_pos_init", "ms_neg_init", "adaptation_window", "adaptation_time_constant"):
             v = values[name]
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            if not is_finite_number(v):
                 raise FrictionModelError(f"friction_model.{name} = {v!r}: must be a finite number")
             values[name] = float(v)
         if values["ms_pos_init"] < 0:

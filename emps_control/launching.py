@@ -46,13 +46,6 @@ DOMAIN_ID_RANGE = (1, 100)
 STACK_DUMP_WAIT = 0.5                # s given to write them before SIGKILL
 PACKAGE = "emps_control"
 PACKAGE_ROOT = pathlib.Path(__file__).resolve().parent.parent
-# Used only when neither a console script nor package metadata knows the executable.
-FALLBACK_ENTRY_POINTS = {
-    "recorder": "emps_control.nodes.recorder_node:main",
-    "controller": "emps_control.nodes.controller_node:main",
-    "reference_generator": "emps_control.nodes.reference_node:main",
-    "plant_sim": "emps_control.nodes.plant_node:main",
-}
 
 _domain_id: int | None = None
 _live: set[NodeProcess] = set()
@@ -163,7 +156,7 @@ def _setup_py_entry_points() -> dict[str, str]:
 def _entry_point(executable: str) -> str | None:
     for entry in importlib.metadata.entry_points(group="console_scripts", name=executable):
         return entry.value
-    return _setup_py_entry_points().get(executable) or FALLBACK_ENTRY_POINTS.get(executable)
+    return _setup_py_entry_points().get(executable)
 
 
 def node_command(executable: str | os.PathLike, args: Sequence[str] = ()) -> list[str]:
@@ -171,7 +164,7 @@ def node_command(executable: str | os.PathLike, args: Sequence[str] = ()) -> lis
 
     A path is run as is; a bare name is the console script next to ``sys.executable`` or in
     ``<prefix>/lib/emps_control`` (what ``ros2 run`` would start); failing that, its entry
-    point (package metadata, ``setup.py``, a built-in table) through this interpreter; a dotted
+    point (package metadata, ``setup.py``) through this interpreter; a dotted
     name is run with ``python -m``.
     """
     executable = str(executable)
@@ -411,17 +404,6 @@ class NodeProcess:
         """Name, pid and state, for test failure messages."""
         state = "running" if self.running else f"exited {self.poll()}"
         return f"<NodeProcess {self.name} pid={self.pid} {state} log={self.log_path}>"
-
-
-def start_node(
-    executable: str | os.PathLike,
-    args: Sequence[str] = (),
-    env: Mapping[str, str] | None = None,
-    name: str | None = None,
-    **kwargs: object,
-) -> NodeProcess:
-    """Start a node process (see :class:`NodeProcess`); the caller must stop it."""
-    return NodeProcess(executable, args, env=env, name=name, **kwargs).start()
 
 
 class NodeGroup:

@@ -10,8 +10,8 @@ Jerk convention: ``sample(t).jerk`` is the *mean* jerk over the coming sample,
 Position, velocity and acceleration are the exact values at ``t``. Before ``t = 0`` the profile
 holds its start state and after ``duration`` its end state (at rest).
 
-This module knows nothing about the plant: the caller turns the drive's torque budget into an
-acceleration bound and passes it to :func:`check_drive_limits`.
+This module knows nothing about the plant: the reference generator bounds its
+``peak_acceleration`` parameter by what the drive can deliver.
 """
 
 from __future__ import annotations
@@ -23,19 +23,18 @@ from typing import NamedTuple
 
 import numpy as np
 
+from emps_plant_sim.checks import ParameterError, is_finite_number
+
 PROFILE_NAMES = ("unidirectional", "reversal", "standstill")
 DEFAULT_SAMPLE_PERIOD = 0.001  # s, the control loop's period
 # Relative round-off allowed when the builder snaps a transition's end onto its exact target.
 _SNAP_TOLERANCE = 1e-9
 
 
-class ReferenceParamError(ValueError):
+class ReferenceParamError(ParameterError):
     """A reference parameter breaks a rule; the message names the parameter and the rule."""
 
-    def __init__(self, name: str, rule: str, value=None):
-        self.name = name
-        self.rule = rule
-        super().__init__(f"reference parameter '{name}' = {value!r}: {rule}")
+    owner = "reference"
 
 
 class ReferenceSample(NamedTuple):
@@ -265,11 +264,9 @@ def _number(params: dict, name: str, *, positive: bool = False, default=None) ->
             return float(default)
         raise ReferenceParamError(name, "is required", None)
     value = params[name]
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise ReferenceParamError(name, "must be a real number", value)
+    if not is_finite_number(value):
+        raise ReferenceParamError(name, "must be a finite real number", value)
     value = float(value)
-    if not math.isfinite(value):
-        raise ReferenceParamError(name, "must be finite (not NaN or inf)", value)
     if positive and value <= 0.0:
         raise ReferenceParamError(name, "must be > 0", value)
     if not positive and value < 0.0:
@@ -377,19 +374,6 @@ def build_profile(name: str | None, params: dict) -> Profile:
     if name == "unidirectional":
         return _unidirectional(motion, ts)
     return _reversal(motion, ts)
-
-
-def check_drive_limits(profile: Profile, max_acceleration: float) -> None:
-    """Refuse a profile whose acceleration the drive cannot deliver (saturation would follow)."""
-    if not (math.isfinite(max_acceleration) and max_acceleration > 0.0):
-        raise ReferenceParamError("max_acceleration", "must be finite and > 0", max_acceleration)
-    if profile.peak_acceleration > max_acceleration:
-        raise ReferenceParamError(
-            "peak_acceleration",
-            f"exceeds what the drive can deliver ({max_acceleration:.6g} m/s^2); lower "
-            "peak_acceleration or the load",
-            profile.peak_acceleration,
-        )
 
 
 class StartedProfile:

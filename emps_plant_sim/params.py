@@ -5,6 +5,8 @@ from __future__ import annotations
 import dataclasses
 import math
 
+from .checks import ParameterError, is_finite_number
+
 # Parameter name in config/plant.yaml -> dataclass field, for everything the physics uses.
 _FIELDS = {
     "sample_period": "sample_period",
@@ -54,13 +56,10 @@ MAX_DELAY_SAMPLES = 4   # a command delay beyond this is a broken drive, not a m
 _INTEGERS = {"seed": (0, 2**31 - 1), "tacho.adc_bits": (0, 32)}
 
 
-class PlantParamError(ValueError):
+class PlantParamError(ParameterError):
     """A plant parameter breaks a rule; the message names the parameter and the rule."""
 
-    def __init__(self, name: str, rule: str, value=None):
-        self.name = name
-        self.rule = rule
-        super().__init__(f"plant parameter '{name}' = {value!r}: {rule}")
+    owner = "plant"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -117,10 +116,8 @@ class PlantParams:
                         or not low <= value <= high:
                     raise PlantParamError(name, f"must be an integer in [{low}, {high}]", value)
                 continue
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise PlantParamError(name, "must be a number", value)
-            if not math.isfinite(value):
-                raise PlantParamError(name, "must be finite (not NaN or Inf)", value)
+            if not is_finite_number(value):
+                raise PlantParamError(name, "must be a finite number", value)
             if name in _POSITIVE and value <= 0:
                 raise PlantParamError(name, "must be > 0", value)
             if name in _NON_NEGATIVE and value < 0:

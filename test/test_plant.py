@@ -21,6 +21,7 @@ import scipy.linalg
 import scipy.signal
 
 from emps_control.config import load_config, load_plant_params
+from emps_plant_sim.checks import is_finite_number
 from emps_plant_sim.friction import Friction
 from emps_plant_sim.model import linear_model, mechanics_matrices
 from emps_plant_sim.params import (
@@ -579,6 +580,16 @@ def test_a_bad_state_is_refused_and_changes_nothing(params, state, direction):
 
 
 # ============================================================================ bad parameters
+@pytest.mark.parametrize(("value", "finite"), [
+    (1, True), (-2.5, True), (0.0, True), (np.float32(1.5), True), (np.int64(3), True),
+    (True, False), (np.nan, False), (-math.inf, False), ("1.0", False), (None, False),
+    ([1.0], False), (1j, False),
+])
+def test_a_finite_number_is_a_real_finite_non_bool(value, finite):
+    """The one check every parameter validation starts with (emps_plant_sim.checks)."""
+    assert is_finite_number(value) is finite
+
+
 BAD_VALUES = [
     ("motor.inertia", 0.0), ("motor.inertia", -3e-5),
     ("screw.inertia", 0.0), ("screw.inertia", -2.5e-5),

@@ -12,9 +12,10 @@ from emps_control.reference import (
     ReferenceParamError,
     ReferenceSample,
     build_profile,
-    check_drive_limits,
     velocity_transition,
 )
+from emps_plant_sim.checks import ParameterError
+from emps_plant_sim.params import PlantParamError
 
 BASE = {
     "distance": 0.01,
@@ -61,7 +62,7 @@ def test_yaml_builds_every_profile(yaml_params):
     uni = build_profile("unidirectional", yaml_params)
     # The last 300 ms of a run must be at rest for the residual metric.
     assert uni.duration - uni.events["end"] >= 0.3
-    check_drive_limits(uni, 1.23)
+    assert uni.peak_acceleration <= 1.23    # m/s^2, within the drive's
 
 
 def test_sample_type():
@@ -288,6 +289,17 @@ def test_bad_parameters_raise(name, key, value):
     assert isinstance(info.value, ValueError)
 
 
+def test_reference_and_plant_parameter_errors_read_alike():
+    """One base (emps_plant_sim.checks.ParameterError): owner, name, value and rule."""
+    errors = (ReferenceParamError("jerk", "must be > 0", -1.0),
+              PlantParamError("motor.inertia", "must be > 0", -1.0))
+    assert [str(e) for e in errors] == ["reference parameter 'jerk' = -1.0: must be > 0",
+                                        "plant parameter 'motor.inertia' = -1.0: must be > 0"]
+    for error in errors:
+        assert isinstance(error, ParameterError) and isinstance(error, ValueError)
+        assert error.rule == "must be > 0"
+
+
 @pytest.mark.parametrize("name", MOVING)
 def test_missing_parameter(name):
     """A missing key is named rather than failing with KeyError."""
@@ -324,18 +336,6 @@ def test_distance_too_short(name):
     # The minimum itself is feasible (no cruise phase).
     profile = build_profile(name, dict(BASE, distance=minimum * (1 + 1e-9)))
     assert profile.peak_velocity == pytest.approx(0.05)
-
-
-def test_check_drive_limits():
-    """Profiles beyond the drive's acceleration are refused, others pass."""
-    profile = build_profile("reversal", BASE)
-    check_drive_limits(profile, 1.23)
-    check_drive_limits(profile, 1.0)
-    with pytest.raises(ReferenceParamError, match="'peak_acceleration'.*0.9"):
-        check_drive_limits(profile, 0.9)
-    with pytest.raises(ReferenceParamError, match="'max_acceleration'"):
-        check_drive_limits(profile, float("nan"))
-    check_drive_limits(build_profile("standstill", BASE), 1e-6)
 
 
 def test_builder_requires_rest_at_end():

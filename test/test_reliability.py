@@ -1273,8 +1273,8 @@ def test_nodes_use_no_shared_memory_transport(nodes, ros_node, spin_until):
 STALLING_PLANT = """
 import sys, time
 from sensor_msgs.msg import JointState
-from emps_control.nodes.common import LOOP_QOS, LOOP_READ_QOS, run_node
-from emps_control.nodes.plant_node import PlantNodeError, PlantSimNode
+from emps_control.nodes.common import LOOP_QOS, LOOP_READ_QOS, NodeStartError, run_node
+from emps_control.nodes.plant_node import PlantSimNode
 
 class Stalling(PlantSimNode):
     def __init__(self):
@@ -1289,7 +1289,7 @@ class Stalling(PlantSimNode):
         self.get_logger().info("stalling")
         time.sleep(10.0)      # as a publish blocked in the middleware
 
-sys.exit(run_node(Stalling, "plant_sim", (PlantNodeError,)))
+sys.exit(run_node(Stalling, "plant_sim", (NodeStartError,)))
 """
 
 

@@ -23,6 +23,7 @@ import pytest
 from emps_control import compensation as comp
 from emps_control import launching, scenario
 from emps_control.config import config_file
+from emps_control.nodes.stamps import ns_of
 
 pytestmark = pytest.mark.ros
 
@@ -81,10 +82,6 @@ def _topic(ns: str, name: str) -> str:
 
 def _values(status) -> dict:
     return {kv.key: kv.value for kv in status.values}
-
-
-def _ns_of(stamp) -> int:
-    return stamp.sec * 1_000_000_000 + stamp.nanosec
 
 
 class Drive:
@@ -168,7 +165,7 @@ class Drive:
         out = []
         for data in self.raw[name]:
             msg = deserialize_message(data, self.types[name])
-            if not out or _ns_of(out[-1].header.stamp) != _ns_of(msg.header.stamp):
+            if not out or ns_of(out[-1].header.stamp) != ns_of(msg.header.stamp):
                 out.append(msg)
         return out
 
@@ -180,7 +177,7 @@ class Drive:
         raw = self.raw["controller_state"]
         while len(self._states) < len(raw):
             msg = deserialize_message(raw[len(self._states)], DiagnosticArray)
-            self._states.append({**_values(msg.status[0]), "stamp": _ns_of(msg.header.stamp)})
+            self._states.append({**_values(msg.status[0]), "stamp": ns_of(msg.header.stamp)})
         return self._states
 
     def wait_state(self, spin_until, holds, start: int = 0, more: int = 20) -> list:
@@ -274,7 +271,7 @@ class Drive:
         n = n or min(len(measurements), len(commands), len(truths), len(states))
         for name, msgs in (("measurement", measurements), ("command", commands),
                            ("ground_truth", truths), ("controller_state", states)):
-            stamps = [_ns_of(m.header.stamp) for m in msgs[:n]]
+            stamps = [ns_of(m.header.stamp) for m in msgs[:n]]
             assert stamps == [k * TS_NS for k in range(n)], \
                 f"{name} stamps are not 0, Ts, 2 Ts, ...: {stamps[:3]}; {self.plant_state}"
         values = [_values(m.status[0]) for m in states[:n]]

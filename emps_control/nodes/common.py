@@ -1,6 +1,6 @@
 """Helpers shared by the ROS nodes (plant_sim, reference_generator, controller, recorder).
 
-One place for what the nodes must agree on: the QoS of the loop topics, stamp <-> ns, the
+One place for what the nodes must agree on: the QoS of the loop topics, the
 plant's run id, how a parameter is declared and described, and how a node process
 starts and ends (exit codes, fast exit from the command line).
 """
@@ -18,7 +18,6 @@ import traceback
 
 import rclpy
 import yaml
-from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
@@ -36,6 +35,10 @@ except ImportError:  # pragma: no cover
     EventsExecutor = None
 
 PARAMETER_ERRORS = (InvalidParameterTypeException, InvalidParameterValueException)
+
+
+class NodeStartError(RuntimeError):
+    """The node cannot start with these parameters; the message is meant for the user."""
 
 
 def reliable_qos(depth: int, transient_local: bool = False) -> QoSProfile:
@@ -64,16 +67,6 @@ STATE_QOS = reliable_qos(1, transient_local=True)    # latched state (plant_stat
 # 11th of a burst of concurrent calls was dropped without an answer. 1000 answers any burst a
 # user can plausibly send (tested with 300 in flight); each request is still served in turn.
 SERVICE_QOS = reliable_qos(1000)
-
-
-def stamp_of(ns: int) -> Time:
-    """Return a ``builtin_interfaces/Time`` for ``ns`` nanoseconds."""
-    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
-
-
-def ns_of(stamp) -> int:
-    """Return the nanoseconds of a ``builtin_interfaces/Time`` (or ``Duration``)."""
-    return stamp.sec * 1_000_000_000 + stamp.nanosec
 
 
 def quiet_on_shutdown(callback):

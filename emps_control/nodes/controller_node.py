@@ -83,17 +83,18 @@ from emps_control.nodes.common import (
     SERVICE_QOS,
     STATE_QOS,
     ManagedNode,
+    NodeStartError,
     Spec,
     declare_parameters,
     listened,
     node_defaults,
-    ns_of,
     plant_run,
     quiet_on_shutdown,
     reliable_qos,
     run_node,
 )
 from emps_control.nodes.common import kv as _kv
+from emps_control.nodes.stamps import ns_of
 from emps_control.nodes.supervisor import (
     FUTURE_WINDOW,
     REJECT,
@@ -116,10 +117,6 @@ SAFE_OUTPUT = ControllerOutput(0.0, 0.0, 0.0, 0.0, 0.0, "safe_stop")
 # furthest ahead (the next samples' are the ones the loop waits for; a flood of spoofed
 # future ones must not push them out).
 MAX_PENDING = 100
-
-class ControllerNodeError(RuntimeError):
-    """The node cannot start with these parameters; the message is meant for the user."""
-
 
 def _lqr(what: str) -> Spec:
     return Spec(f"LQR (Bryson) tolerance of the {what}", 0.0, 1.0e6)
@@ -200,24 +197,11 @@ def _bool(value: bool) -> str:
     return "true" if value else "false"
 
 
-def _value(values, names, name: str, default_index: int) -> float | None:
-    """``values[index of name]`` (by position when unnamed) if finite, else None."""
-    index = default_index
-    if names:
-        try:
-            index = names.index(name)
-        except ValueError:
-            return None
-    if index < len(values) and math.isfinite(values[index]):
-        return float(values[index])
-    return None
-
-
 class ControllerNode(ManagedNode):
     """Step the controller once per paired measurement and reference (while active)."""
 
     configure_errors = (PlantParamError, DesignError, FrictionModelError, ValueError, OSError)
-    startup_error = ControllerNodeError
+    startup_error = NodeStartError
 
     def __init__(self, **kwargs):
         super().__init__(NODE_NAME, **kwargs)
@@ -303,7 +287,7 @@ class ControllerNode(ManagedNode):
         The initial break-away torques are declared last: their range is the design model's
         full motor torque (a static friction the motor cannot overcome is no friction model).
         """
-        defaults = node_defaults(CONFIG, NODE_NAME, PARAMETERS, ControllerNodeError)
+        defaults = node_defaults(CONFIG, NODE_NAME, PARAMETERS, NodeStartError)
         self._names = [name for name in defaults
                        if name not in NODE_PARAMETERS and name != "autoactivate"]
         fallback = Spec(f"see config/{CONFIG}.yaml")
@@ -313,7 +297,7 @@ class ControllerNode(ManagedNode):
         try:
             model = load_plant_params([model_file] if model_file else [])
         except (PlantParamError, ValueError, OSError) as exc:
-            raise ControllerNodeError(str(exc)) from None
+            raise NodeStartError(str(exc)) from None
         torque = model.max_motor_torque
         specs = {"friction_model.ms_pos_init": dataclasses.replace(
                      PARAMETERS["friction_model.ms_pos_init"], high=torque),
@@ -704,7 +688,7 @@ class ControllerNode(ManagedNode):
 
 def main(args=None) -> int:
     """Run the controller until Ctrl-C, SIGTERM or shutdown; return the exit code."""
-    return run_node(ControllerNode, NODE_NAME, (ControllerNodeError, *PARAMETER_ERRORS), args)
+    return run_node(ControllerNode, NODE_NAME, (NodeStartError, *PARAMETER_ERRORS), args)
 
 
 if __name__ == "__main__":

@@ -131,17 +131,18 @@ from emps_control.nodes.common import (
     SERVICE_QOS,
     STATE_QOS,
     ManagedNode,
+    NodeStartError,
     Spec,
     declare_parameters,
     listened,
     node_defaults,
-    ns_of,
     quiet_on_shutdown,
     reliable_qos,
     run_node,
-    stamp_of,
 )
 from emps_control.nodes.common import kv as _kv
+from emps_control.nodes.stamps import ns_of, stamp_of
+from emps_plant_sim.checks import is_finite_number
 from emps_plant_sim.params import PARAMETER_NAMES, PlantParamError, PlantParams
 from emps_plant_sim.simulator import PlantSimulator
 
@@ -162,10 +163,6 @@ MAX_DROP_FRACTION = 0.9
 LOAD_FORCE_FACTOR = 4.0  # |step_force| <= this x (max motor torque / i): "a few times over"
 SENT_KEPT = 256         # samples whose publication time is kept for the latency of late commands
 NAN = float("nan")
-
-
-class PlantNodeError(RuntimeError):
-    """The node cannot start with these parameters; the message is meant for the user."""
 
 
 _BIG = 1.0e6
@@ -307,7 +304,7 @@ class PlantSimNode(ManagedNode):
     """Publish the plant's samples and step it with the commands that answer them (active)."""
 
     configure_errors = (PlantParamError, ValueError)
-    startup_error = PlantNodeError
+    startup_error = NodeStartError
 
     def __init__(self, **kwargs):
         super().__init__(NODE_NAME, **kwargs)
@@ -315,24 +312,24 @@ class PlantSimNode(ManagedNode):
         get = self.get_parameter
         self.timing_mode = get("timing_mode").value
         if self.timing_mode not in TIMING_MODES:
-            raise PlantNodeError(f"timing_mode '{self.timing_mode}': choose one of "
+            raise NodeStartError(f"timing_mode '{self.timing_mode}': choose one of "
                                  f"{', '.join(TIMING_MODES)}")
         if self.timing_mode == "realtime" \
                 and self.params.command_delay < self.params.sample_period * (1 - 1e-9):
             # A command is applied at the tick after the sample it answers: with less delay
             # the simulation would apply it before it could have arrived.
-            raise PlantNodeError(
+            raise NodeStartError(
                 f"timing_mode realtime needs amplifier.command_delay >= sample_period "
                 f"({self.params.sample_period:g} s), got {self.params.command_delay:g} s")
         self.period_ns = round(self.params.sample_period * 1e9)
         if abs(self.period_ns * 1e-9 - self.params.sample_period) > 1e-15:
-            raise PlantNodeError(f"sample_period {self.params.sample_period!r} s is not a "
+            raise NodeStartError(f"sample_period {self.params.sample_period!r} s is not a "
                                  "whole number of nanoseconds (stamps would drift)")
         for name in ("disturbance.step_force", "disturbance.step_time", "lockstep_timeout",
                      "command_timeout", "fault.drop_measurement_fraction"):
             reason = self._check(name, get(name).value)
             if reason:
-                raise PlantNodeError(reason)
+                raise NodeStartError(reason)
         self.step_force = float(get("disturbance.step_force").value)
         self.step_time = float(get("disturbance.step_time").value)
         self.command_timeout = float(get("command_timeout").value)
@@ -418,7 +415,7 @@ class PlantSimNode(ManagedNode):
         motor torque holds (the saturation tests need more than the motor can hold, a million
         newtons only throw the carriage off the screw).
         """
-        defaults = node_defaults(CONFIG, NODE_NAME, PARAMETERS, PlantNodeError)
+        defaults = node_defaults(CONFIG, NODE_NAME, PARAMETERS, NodeStartError)
         fallback = Spec(f"see config/{CONFIG}.yaml")
         declare_parameters(self, {name: defaults[name] for name in PARAMETER_NAMES},
                            PARAMETERS, fallback)
@@ -426,7 +423,7 @@ class PlantSimNode(ManagedNode):
             params = PlantParams.from_dict({name: self.get_parameter(name).value
                                             for name in PARAMETER_NAMES})
         except PlantParamError as exc:
-            raise PlantNodeError(str(exc)) from None
+            raise NodeStartError(str(exc)) from None
         force = LOAD_FORCE_FACTOR * params.max_load_force
         specs = {**PARAMETERS, "disturbance.step_force": dataclasses.replace(
             PARAMETERS["disturbance.step_force"], low=-force, high=force)}
@@ -439,10 +436,8 @@ class PlantSimNode(ManagedNode):
         """Return why ``value`` is bad for the run-time parameter ``name`` ('' if it is fine)."""
         if name in ("disturbance.step_force", "disturbance.step_time", "lockstep_timeout",
                     "command_timeout", "fault.drop_measurement_fraction"):
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                return f"{name} = {value!r}: must be a number"
-            if not math.isfinite(value):
-                return f"{name} = {value!r}: must be finite"
+            if not is_finite_number(value):
+                return f"{name} = {value!r}: must be a finite number"
             if name == "command_timeout" and value <= 0:
                 return f"{name} = {value!r}: must be > 0 (s of wall time)"
             if name == "fault.drop_measurement_fraction" \
@@ -913,7 +908,7 @@ class PlantSimNode(ManagedNode):
 
 def main(args=None) -> int:
     """Run the plant until Ctrl-C, SIGTERM or shutdown; return the exit code."""
-    return run_node(PlantSimNode, NODE_NAME, (PlantNodeError, *PARAMETER_ERRORS), args)
+    return run_node(PlantSimNode, NODE_NAME, (NodeStartError, *PARAMETER_ERRORS), args)
 
 
 if __name__ == "__main__":

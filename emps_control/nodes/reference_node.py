@@ -56,16 +56,16 @@ from emps_control.nodes.common import (
     PARAMETER_ERRORS,
     SERVICE_QOS,
     STATE_QOS,
+    NodeStartError,
     Spec,
     declare_parameters,
     node_defaults,
-    ns_of,
     plant_run,
     quiet_on_shutdown,
     run_node,
-    stamp_of,
 )
 from emps_control.nodes.common import kv as _kv
+from emps_control.nodes.stamps import ns_of, stamp_of
 from emps_control.nodes.supervisor import (
     REJECT,
     REPEAT,
@@ -85,10 +85,6 @@ from emps_plant_sim.params import PlantParamError
 NODE_NAME = "reference_generator"
 CONFIG = "reference"
 IDLE, RUNNING, DONE = "idle", "running", "done"
-
-
-class ReferenceNodeError(RuntimeError):
-    """The node cannot start with these parameters; the message is meant for the user."""
 
 
 # Unlike the other nodes' parameters, the profile's may change at run time by default.
@@ -129,11 +125,11 @@ class ReferenceNode(Node):
         try:
             self.profile = build_profile(None, self._flat)
         except ReferenceParamError as exc:
-            raise ReferenceNodeError(str(exc)) from None
+            raise NodeStartError(str(exc)) from None
         self.sample_period = float(self._flat["sample_period"])
         self.period_ns = round(self.sample_period * 1e9)
         if abs(self.period_ns * 1e-9 - self.sample_period) > 1e-15:
-            raise ReferenceNodeError(f"sample_period {self.sample_period!r} s is not a whole "
+            raise NodeStartError(f"sample_period {self.sample_period!r} s is not a whole "
                                      "number of nanoseconds")
         self.autostart = bool(self.get_parameter("autostart").value)
         self._pending_profile: Profile | None = None
@@ -168,12 +164,12 @@ class ReferenceNode(Node):
         The drive is config/plant.yaml's (:attr:`PlantParams.max_acceleration`): full motor
         torque less the larger break-away torque, over the inertia at the motor.
         """
-        defaults = node_defaults(CONFIG, NODE_NAME, PARAMETERS, ReferenceNodeError)
+        defaults = node_defaults(CONFIG, NODE_NAME, PARAMETERS, NodeStartError)
         self._names = [name for name in defaults if name != "autostart"]
         try:
             reachable = load_plant_params().max_acceleration
         except (PlantParamError, ValueError, OSError) as exc:
-            raise ReferenceNodeError(f"the drive's parameters: {exc}") from None
+            raise NodeStartError(f"the drive's parameters: {exc}") from None
         specs = {**PARAMETERS, "peak_acceleration": dataclasses.replace(
             PARAMETERS["peak_acceleration"], high=reachable)}
         declare_parameters(self, defaults, specs, _spec(f"see config/{CONFIG}.yaml"))
@@ -329,7 +325,7 @@ class ReferenceNode(Node):
 
 def main(args=None) -> int:
     """Run the reference generator until Ctrl-C, SIGTERM or shutdown; return the exit code."""
-    return run_node(ReferenceNode, NODE_NAME, (ReferenceNodeError, *PARAMETER_ERRORS), args)
+    return run_node(ReferenceNode, NODE_NAME, (NodeStartError, *PARAMETER_ERRORS), args)
 
 
 if __name__ == "__main__":

@@ -16,6 +16,8 @@ from __future__ import annotations
 import dataclasses
 import math
 
+from emps_control.nodes.stamps import ns_of
+
 FUTURE_WINDOW = 1.0  # s: a stamp further ahead than this is a jump ...
 CONFIRM = 3          # ... taken only once this many valid ones follow each other sample by sample
 NEXT, REPEAT, RESET, REJECT = "next", "repeat", "reset", "reject"
@@ -70,7 +72,7 @@ def reference_problem(msg, period_ns: int, limits: dict, announced: tuple | None
     values = [v for point in points for v in point]
     if not all(math.isfinite(v) for v in values):
         return f"non-finite values {values}"
-    dt_ns = _ns(msg.points[1].time_from_start) - _ns(msg.points[0].time_from_start)
+    dt_ns = ns_of(msg.points[1].time_from_start) - ns_of(msg.points[0].time_from_start)
     if dt_ns != period_ns:
         return f"points {dt_ns} ns apart, not the sample period {period_ns} ns"
     checks = (("position", 0, "m", "limits.travel"),
@@ -98,10 +100,6 @@ def continuity_problem(point, announced) -> str:
             return (f"{what} {value!r} {unit}, but the reference of the sample before gave "
                     f"{before!r} {unit} for this one")
     return ""
-
-
-def _ns(duration) -> int:
-    return duration.sec * 1_000_000_000 + duration.nanosec
 
 
 class SampleSupervisor:
