@@ -285,19 +285,24 @@ def _motion_params(params: dict) -> dict:
     return out
 
 
+def _check_distance(p: dict, min_distance: float, when: str) -> None:
+    """Refuse a ``distance`` too short to reach ``peak_velocity`` (``when``: before what)."""
+    if p["distance"] < min_distance:
+        raise ReferenceParamError(
+            "distance",
+            f"too short to reach peak_velocity {p['peak_velocity']} m/s{when}; minimum distance "
+            f"is {min_distance:.6g} m (or lower peak_velocity)",
+            p["distance"],
+        )
+
+
 def _unidirectional(p: dict, ts: float) -> Profile:
     """Dwell, move +distance with a cruise at peak velocity, stop, dwell (paper fig. 4)."""
     vp, am, jm = p["peak_velocity"], p["peak_acceleration"], p["jerk"]
     accel_time = sum(d for d, _ in velocity_transition(0.0, vp, am, jm))
     # Symmetric acceleration and deceleration each cover vp / 2 * accel_time.
     min_distance = vp * accel_time
-    if p["distance"] < min_distance:
-        raise ReferenceParamError(
-            "distance",
-            f"too short to reach peak_velocity {vp} m/s; minimum distance is "
-            f"{min_distance:.6g} m (or lower peak_velocity)",
-            p["distance"],
-        )
+    _check_distance(p, min_distance, "")
     cruise = (p["distance"] - min_distance) / vp
     b = ProfileBuilder(ts)
     b.hold(p["dwell_before"]).mark("start").transition(vp, am, jm).mark("cruise_start")
@@ -332,13 +337,7 @@ def _reversal(p: dict, ts: float) -> Profile:
     # Forward travel before the reversal grows by vp per second of cruise.
     trial_profile = trial.build()
     min_distance = trial_profile.sample(trial_profile.events["reversal"]).position
-    if p["distance"] < min_distance:
-        raise ReferenceParamError(
-            "distance",
-            f"too short to reach peak_velocity {vp} m/s before reversing; minimum distance is "
-            f"{min_distance:.6g} m (or lower peak_velocity)",
-            p["distance"],
-        )
+    _check_distance(p, min_distance, " before reversing")
     cruise = (p["distance"] - min_distance) / vp
     return _reversal_builder(p, ts, cruise).build("reversal")
 
