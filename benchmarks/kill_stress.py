@@ -47,7 +47,7 @@ class Observer:
         from rclpy.signals import SignalHandlerOptions
         from sensor_msgs.msg import JointState
 
-        from emps_control.nodes.common import reliable_qos
+        from emps_control.nodes.qos import reliable_qos
 
         self.context = rclpy.Context()
         rclpy.init(context=self.context, domain_id=domain_id,

@@ -16,7 +16,7 @@ Roles (first argument):
     controller are connected (plant started with ``autostart:=false``). The window of DURATION
     s begins WARMUP s after the first ``plant_state`` that says ``running``.
 
-All loop topics use the nodes' QoS (``nodes.common``): reliable, volatile, writers keep last
+All loop topics use the nodes' QoS (``nodes.qos``): reliable, volatile, writers keep last
 1000, readers 10.
 Every role spins on rclpy's ``EventsExecutor`` (rclpy.experimental), as the nodes do by
 default; a trailing ``single_threaded`` argument runs it on the ``SingleThreadedExecutor`` of
@@ -38,7 +38,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
-from emps_control.nodes.common import LOOP_QOS, LOOP_READ_QOS, STATE_QOS
+from emps_control.nodes.qos import LOOP_QOS, LOOP_READ_QOS, STATE_QOS
 from emps_control.nodes.stamps import ns_of
 
 NAN = float("nan")

@@ -347,7 +347,7 @@ class NodeProcess:
     def _dump_stacks(self) -> None:
         """Ask a node that ignored SIGINT and SIGTERM to log where it is stuck.
 
-        Its threads' Python stacks (see ``nodes.common.run_node``), so that the log says why
+        Its threads' Python stacks (see ``nodes.process.run_node``), so that the log says why
         it was killed.
         """
         with contextlib.suppress(ProcessLookupError, PermissionError, subprocess.TimeoutExpired):

@@ -122,10 +122,10 @@ def test_config_holds_the_default_of_every_node_parameter(executable):
 def test_a_node_refuses_to_start_with_a_bad_parameter_file(executable, fault, monkeypatch,
                                                             capfd, ros_domain_id):
     """A stale file (a parameter missing) or no file: exit code 1 and a message naming it."""
-    from emps_control.nodes import common
+    from emps_control.nodes import parameters
 
     config = NODE_CONFIG[executable]
-    real = common.load_config
+    real = parameters.load_config
 
     def stale(name, node_name, overrides=()):
         defaults = real(name, node_name, overrides)
@@ -135,7 +135,8 @@ def test_a_node_refuses_to_start_with_a_bad_parameter_file(executable, fault, mo
     def missing(name, node_name, overrides=()):
         raise FileNotFoundError(f"no such file: {name}.yaml")
 
-    monkeypatch.setattr(common, "load_config", stale if fault == "lacks_a_parameter" else missing)
+    monkeypatch.setattr(parameters, "load_config",
+                        stale if fault == "lacks_a_parameter" else missing)
     assert _node_module(executable).main([]) == 1
     err = capfd.readouterr().err
     expected = (f"config/{config}.yaml has no " if fault == "lacks_a_parameter"

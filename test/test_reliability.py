@@ -1209,7 +1209,7 @@ def test_every_executable_exits_cleanly_within_a_second(nodes, tmp_path, sig):
 STUCK_NODE = """
 import signal, sys, time
 from rclpy.node import Node
-from emps_control.nodes.common import run_node
+from emps_control.nodes.process import run_node
 
 def stuck_in_spin(node):
     signal.signal(signal.SIGINT, signal.SIG_IGN)    # as if the spin loop never returned
@@ -1273,7 +1273,9 @@ def test_nodes_use_no_shared_memory_transport(nodes, ros_node, spin_until):
 STALLING_PLANT = """
 import sys, time
 from sensor_msgs.msg import JointState
-from emps_control.nodes.common import LOOP_QOS, LOOP_READ_QOS, NodeStartError, run_node
+from emps_control.nodes.parameters import NodeStartError
+from emps_control.nodes.process import run_node
+from emps_control.nodes.qos import LOOP_QOS, LOOP_READ_QOS
 from emps_control.nodes.plant_node import PlantSimNode
 
 class Stalling(PlantSimNode):
@@ -1327,7 +1329,7 @@ def test_a_node_that_crashes_logs_its_stacks(nodes):
 def test_a_stopped_node_leaves_the_graph_at_once(nodes, ros_node, spin_until):
     """Its node and endpoints are gone from a peer's graph right after it exits.
 
-    Each node process keeps its DDS participant to the end (``nodes.common._keep_participant``):
+    Each node process keeps its DDS participant to the end (``nodes.process._keep_participant``):
     only a hidden node, with no endpoints but discovery's, stays until its lease ends.
     """
     namespace = "/leaving"      # apart from the other tests' (and killed nodes') leftovers
@@ -1352,7 +1354,7 @@ def test_a_stopped_node_leaves_the_graph_at_once(nodes, ros_node, spin_until):
 SIGINT_IN_START_UP = """
 import os, signal, sys, time
 from rclpy.node import Node
-from emps_control.nodes.common import run_node
+from emps_control.nodes.process import run_node
 
 class SlowToStart(Node):
     def __init__(self):

@@ -6,6 +6,6 @@ without loading rclpy.
 
 import signal
 
-# A node process writes its threads' Python stacks to stderr on this signal (common.run_node);
+# A node process writes its threads' Python stacks to stderr on this signal (process.run_node);
 # emps_control.launching sends it to a node that ignored SIGINT and SIGTERM, before SIGKILL.
 STACK_DUMP_SIGNAL = signal.SIGUSR1

@@ -46,7 +46,7 @@ with the held command), more than ``limits.max_prediction_samples`` in a row giv
 valid measurement returns, which re-initialises the observer from it (``Controller.resync``),
 as does joining a running plant. ``limits.*`` and ``resync.keep_adapted`` are node parameters.
 
-A lifecycle node (:class:`~emps_control.nodes.common.ManagedNode`): configure designs the
+A lifecycle node (:class:`~emps_control.nodes.lifecycle.ManagedNode`): configure designs the
 controller and creates the endpoints, only an active controller steps and commands (it joins
 the loop afresh at activation, resync from the first measurement), deactivate makes it command
 nothing (the plant's watchdog then commands 0 V); ``autoactivate`` (default true) configures
@@ -75,25 +75,19 @@ from emps_control.config import load_plant_params
 from emps_control.controller import ControllerOutput
 from emps_control.design import DesignError, DesignSettings, design
 from emps_control.friction_model import FrictionModelError, FrictionModelParams
-from emps_control.nodes.common import (
+from emps_control.nodes.lifecycle import ManagedNode
+from emps_control.nodes.messages import kv as _kv
+from emps_control.nodes.messages import listened, plant_run
+from emps_control.nodes.parameters import (
     AUTOACTIVATE,
-    LOOP_QOS,
-    LOOP_READ_QOS,
     PARAMETER_ERRORS,
-    SERVICE_QOS,
-    STATE_QOS,
-    ManagedNode,
     NodeStartError,
     Spec,
     declare_parameters,
-    listened,
     node_defaults,
-    plant_run,
-    quiet_on_shutdown,
-    reliable_qos,
-    run_node,
 )
-from emps_control.nodes.common import kv as _kv
+from emps_control.nodes.process import quiet_on_shutdown, run_node
+from emps_control.nodes.qos import LOOP_QOS, LOOP_READ_QOS, SERVICE_QOS, STATE_QOS, reliable_qos
 from emps_control.nodes.stamps import ns_of
 from emps_control.nodes.supervisor import (
     FUTURE_WINDOW,

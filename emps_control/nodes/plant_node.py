@@ -52,7 +52,7 @@ does not publish that fraction of the measurements (never sample 0); the plant s
 the held command (lockstep does not wait for an answer to a sample it never sent), counted in
 ``dropped_measurements``; ``scenario.measurement_drops`` gives the same pattern offline.
 
-A lifecycle node (:class:`~emps_control.nodes.common.ManagedNode`): configure builds the
+A lifecycle node (:class:`~emps_control.nodes.lifecycle.ManagedNode`): configure builds the
 simulator at rest and the endpoints, activate lets it step, deactivate stops stepping and holds
 0 V (zero torque), cleanup destroys the endpoints; ``autoactivate`` (default true) does
 configure and activate at start. Active, the plant advances only when started: with
@@ -84,14 +84,14 @@ topic             type                                 QoS
 
 Lockstep must lose nothing, hence reliable loop topics; their writers keep 1000 samples (an
 observer that lags loses nothing), the loop's readers 10 (a lagging node drops stale samples;
-see ``LOOP_QOS`` in ``nodes/common.py``). In lockstep the plant waits every ``ACK_PACE`` (500)
+see ``LOOP_QOS`` in ``nodes/qos.py``). In lockstep the plant waits every ``ACK_PACE`` (500)
 samples until every reliable reader of its writers has acknowledged all it sent (for at most
 ``lockstep_timeout``; a reader that does not is warned about): no sample is overwritten before a
 slow recorder has it, the loop slows down instead. ``/clock`` is reliable too, so that a
 recorder gets every tick; rclpy's ``TimeSource`` subscribes best effort with depth 1, which
 matches it and costs the loop nothing. ``ground_truth`` and ``/clock`` are volatile, so a
 sample nobody subscribes to could never be received: it is not built or sent
-(:func:`~emps_control.nodes.common.listened`), and an unobserved plant costs the loop nothing
+(:func:`~emps_control.nodes.messages.listened`), and an unobserved plant costs the loop nothing
 for them. ``plant_state`` is latched so a late
 subscriber gets the current state; it is published every 0.5 s of wall time and at start,
 reset and the first miss.
@@ -122,25 +122,26 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
-from emps_control.nodes.common import (
-    ACK_PACE,
+from emps_control.nodes.lifecycle import ManagedNode
+from emps_control.nodes.messages import kv as _kv
+from emps_control.nodes.messages import listened
+from emps_control.nodes.parameters import (
     AUTOACTIVATE,
-    LOOP_QOS,
-    LOOP_READ_QOS,
     PARAMETER_ERRORS,
-    SERVICE_QOS,
-    STATE_QOS,
-    ManagedNode,
     NodeStartError,
     Spec,
     declare_parameters,
-    listened,
     node_defaults,
-    quiet_on_shutdown,
-    reliable_qos,
-    run_node,
 )
-from emps_control.nodes.common import kv as _kv
+from emps_control.nodes.process import quiet_on_shutdown, run_node
+from emps_control.nodes.qos import (
+    ACK_PACE,
+    LOOP_QOS,
+    LOOP_READ_QOS,
+    SERVICE_QOS,
+    STATE_QOS,
+    reliable_qos,
+)
 from emps_control.nodes.stamps import ns_of, stamp_of
 from emps_plant_sim.checks import is_finite_number
 from emps_plant_sim.params import PARAMETER_NAMES, PlantParamError, PlantParams

@@ -65,12 +65,9 @@ from emps_control.bag import (
     default_bag_path,
     message_definition,
 )
-from emps_control.nodes.common import (
-    PARAMETER_ERRORS,
-    Spec,
+from emps_control.nodes.parameters import PARAMETER_ERRORS, Spec, declare_parameters, node_defaults
+from emps_control.nodes.process import (
     declare_executor_parameter,
-    declare_parameters,
-    node_defaults,
     quiet_on_shutdown,
     run_node,
     spin_until_shutdown,

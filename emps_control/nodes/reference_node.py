@@ -50,21 +50,17 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from emps_control.config import load_plant_params
-from emps_control.nodes.common import (
-    LOOP_QOS,
-    LOOP_READ_QOS,
+from emps_control.nodes.messages import kv as _kv
+from emps_control.nodes.messages import plant_run
+from emps_control.nodes.parameters import (
     PARAMETER_ERRORS,
-    SERVICE_QOS,
-    STATE_QOS,
     NodeStartError,
     Spec,
     declare_parameters,
     node_defaults,
-    plant_run,
-    quiet_on_shutdown,
-    run_node,
 )
-from emps_control.nodes.common import kv as _kv
+from emps_control.nodes.process import quiet_on_shutdown, run_node
+from emps_control.nodes.qos import LOOP_QOS, LOOP_READ_QOS, SERVICE_QOS, STATE_QOS
 from emps_control.nodes.stamps import ns_of, stamp_of
 from emps_control.nodes.supervisor import (
     REJECT,

@@ -1,0 +1,34 @@
+"""Small helpers for the nodes' messages: diagnostics key-values, the plant's run id, listeners."""
+
+from __future__ import annotations
+
+from diagnostic_msgs.msg import KeyValue
+
+
+def listened(publisher) -> bool:
+    """Whether a volatile per-sample topic has a subscriber.
+
+    If not, building and sending the message is skipped (nobody could ever receive it), which
+    keeps unobserved diagnostics off the loop's CPU budget.
+    """
+    return publisher.get_subscription_count() > 0
+
+
+def kv(key: str, value) -> KeyValue:
+    """Return a DiagnosticStatus KeyValue: bools as true/false, floats as ``repr`` (exact)."""
+    if isinstance(value, bool):
+        text = "true" if value else "false"
+    elif isinstance(value, float):
+        text = repr(value)
+    else:
+        text = str(value)
+    return KeyValue(key=key, value=text)
+
+
+def plant_run(msg) -> str:
+    """Return the ``run`` of a ``plant_state`` message ("" if none): new at each start, reset."""
+    for status in msg.status[:1]:
+        for value in status.values:
+            if value.key == "run":
+                return value.value
+    return ""
