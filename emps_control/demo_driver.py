@@ -22,7 +22,7 @@ class Driver:
         from rclpy.signals import SignalHandlerOptions
         from sensor_msgs.msg import JointState
 
-        from .nodes.common import LOOP_READ_QOS, STATE_QOS
+        from .nodes.qos import LOOP_READ_QOS, STATE_QOS
 
         self._rclpy = rclpy
         self.context = rclpy.Context()

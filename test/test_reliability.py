@@ -1073,7 +1073,7 @@ def test_plausible_limits_follow_from_the_plant():
     The defaults against config/reference.yaml's sizing (1.23 m/s^2, from rounded figures),
     and both move with the drive's parameters.
     """
-    from emps_plant_sim.params import load_plant_params
+    from emps_control.config import load_plant_params
 
     p = load_plant_params()
     assert p.max_load_force == pytest.approx(0.1575 / (0.004 / (2 * math.pi)))   # 247 N
@@ -1096,7 +1096,7 @@ def test_parameter_ranges_are_derived_from_the_plant(nodes, ros_node, spin_until
     """
     from rcl_interfaces.srv import DescribeParameters
 
-    from emps_plant_sim.params import load_plant_params
+    from emps_control.config import load_plant_params
 
     plant = load_plant_params()
     force, accel, torque = (4 * plant.max_load_force, plant.max_acceleration,
@@ -1209,7 +1209,7 @@ def test_every_executable_exits_cleanly_within_a_second(nodes, tmp_path, sig):
 STUCK_NODE = """
 import signal, sys, time
 from rclpy.node import Node
-from emps_control.nodes.common import run_node
+from emps_control.nodes.process import run_node
 
 def stuck_in_spin(node):
     signal.signal(signal.SIGINT, signal.SIG_IGN)    # as if the spin loop never returned
@@ -1273,8 +1273,10 @@ def test_nodes_use_no_shared_memory_transport(nodes, ros_node, spin_until):
 STALLING_PLANT = """
 import sys, time
 from sensor_msgs.msg import JointState
-from emps_control.nodes.common import LOOP_QOS, LOOP_READ_QOS, run_node
-from emps_plant_sim.node import PlantNodeError, PlantSimNode
+from emps_control.nodes.parameters import NodeStartError
+from emps_control.nodes.process import run_node
+from emps_control.nodes.qos import LOOP_QOS, LOOP_READ_QOS
+from emps_control.nodes.plant_node import PlantSimNode
 
 class Stalling(PlantSimNode):
     def __init__(self):
@@ -1289,7 +1291,7 @@ class Stalling(PlantSimNode):
         self.get_logger().info("stalling")
         time.sleep(10.0)      # as a publish blocked in the middleware
 
-sys.exit(run_node(Stalling, "plant_sim", (PlantNodeError,)))
+sys.exit(run_node(Stalling, "plant_sim", (NodeStartError,)))
 """
 
 
@@ -1327,7 +1329,7 @@ def test_a_node_that_crashes_logs_its_stacks(nodes):
 def test_a_stopped_node_leaves_the_graph_at_once(nodes, ros_node, spin_until):
     """Its node and endpoints are gone from a peer's graph right after it exits.
 
-    Each node process keeps its DDS participant to the end (``nodes.common._keep_participant``):
+    Each node process keeps its DDS participant to the end (``nodes.process._keep_participant``):
     only a hidden node, with no endpoints but discovery's, stays until its lease ends.
     """
     namespace = "/leaving"      # apart from the other tests' (and killed nodes') leftovers
@@ -1352,7 +1354,7 @@ def test_a_stopped_node_leaves_the_graph_at_once(nodes, ros_node, spin_until):
 SIGINT_IN_START_UP = """
 import os, signal, sys, time
 from rclpy.node import Node
-from emps_control.nodes.common import run_node
+from emps_control.nodes.process import run_node
 
 class SlowToStart(Node):
     def __init__(self):

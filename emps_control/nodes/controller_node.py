@@ -46,7 +46,7 @@ with the held command), more than ``limits.max_prediction_samples`` in a row giv
 valid measurement returns, which re-initialises the observer from it (``Controller.resync``),
 as does joining a running plant. ``limits.*`` and ``resync.keep_adapted`` are node parameters.
 
-A lifecycle node (:class:`~emps_control.nodes.common.ManagedNode`): configure designs the
+A lifecycle node (:class:`~emps_control.nodes.lifecycle.ManagedNode`): configure designs the
 controller and creates the endpoints, only an active controller steps and commands (it joins
 the loop afresh at activation, resync from the first measurement), deactivate makes it command
 nothing (the plant's watchdog then commands 0 V); ``autoactivate`` (default true) configures
@@ -71,28 +71,24 @@ from std_srvs.srv import SetBool, Trigger
 from trajectory_msgs.msg import JointTrajectory
 
 from emps_control import compensation as comp
+from emps_control.config import load_plant_params
 from emps_control.controller import ControllerOutput
 from emps_control.design import DesignError, DesignSettings, design
 from emps_control.friction_model import FrictionModelError, FrictionModelParams
-from emps_control.nodes.common import (
+from emps_control.nodes.lifecycle import ManagedNode
+from emps_control.nodes.messages import kv as _kv
+from emps_control.nodes.messages import listened, plant_run
+from emps_control.nodes.parameters import (
     AUTOACTIVATE,
-    LOOP_QOS,
-    LOOP_READ_QOS,
     PARAMETER_ERRORS,
-    SERVICE_QOS,
-    STATE_QOS,
-    ManagedNode,
+    NodeStartError,
     Spec,
     declare_parameters,
-    listened,
     node_defaults,
-    ns_of,
-    plant_run,
-    quiet_on_shutdown,
-    reliable_qos,
-    run_node,
 )
-from emps_control.nodes.common import kv as _kv
+from emps_control.nodes.process import quiet_on_shutdown, run_node
+from emps_control.nodes.qos import LOOP_QOS, LOOP_READ_QOS, SERVICE_QOS, STATE_QOS, reliable_qos
+from emps_control.nodes.stamps import ns_of
 from emps_control.nodes.supervisor import (
     FUTURE_WINDOW,
     REJECT,
@@ -105,7 +101,7 @@ from emps_control.nodes.supervisor import (
 )
 from emps_control.reference import ReferenceSample
 from emps_control.scenario import Setup
-from emps_plant_sim.params import PlantParamError, load_plant_params
+from emps_plant_sim.params import PlantParamError
 
 NODE_NAME = "controller"
 CONFIG = "controller"
@@ -115,10 +111,6 @@ SAFE_OUTPUT = ControllerOutput(0.0, 0.0, 0.0, 0.0, 0.0, "safe_stop")
 # furthest ahead (the next samples' are the ones the loop waits for; a flood of spoofed
 # future ones must not push them out).
 MAX_PENDING = 100
-
-class ControllerNodeError(RuntimeError):
-    """The node cannot start with these parameters; the message is meant for the user."""
-
 
 def _lqr(what: str) -> Spec:
     return Spec(f"LQR (Bryson) tolerance of the {what}", 0.0, 1.0e6)
@@ -199,24 +191,11 @@ def _bool(value: bool) -> str:
     return "true" if value else "false"
 
 
-def _value(values, names, name: str, default_index: int) -> float | None:
-    """``values[index of name]`` (by position when unnamed) if finite, else None."""
-    index = default_index
-    if names:
-        try:
-            index = names.index(name)
-        except ValueError:
-            return None
-    if index < len(values) and math.isfinite(values[index]):
-        return float(values[index])
-    return None
-
-
 class ControllerNode(ManagedNode):
     """Step the controller once per paired measurement and reference (while active)."""
 
     configure_errors = (PlantParamError, DesignError, FrictionModelError, ValueError, OSError)
-    startup_error = ControllerNodeError
+    startup_error = NodeStartError
 
     def __init__(self, **kwargs):
         super().__init__(NODE_NAME, **kwargs)
@@ -302,7 +281,7 @@ class ControllerNode(ManagedNode):
         The initial break-away torques are declared last: their range is the design model's
         full motor torque (a static friction the motor cannot overcome is no friction model).
         """
-        defaults = node_defaults(CONFIG, NODE_NAME, PARAMETERS, ControllerNodeError)
+        defaults = node_defaults(CONFIG, NODE_NAME, PARAMETERS, NodeStartError)
         self._names = [name for name in defaults
                        if name not in NODE_PARAMETERS and name != "autoactivate"]
         fallback = Spec(f"see config/{CONFIG}.yaml")
@@ -312,7 +291,7 @@ class ControllerNode(ManagedNode):
         try:
             model = load_plant_params([model_file] if model_file else [])
         except (PlantParamError, ValueError, OSError) as exc:
-            raise ControllerNodeError(str(exc)) from None
+            raise NodeStartError(str(exc)) from None
         torque = model.max_motor_torque
         specs = {"friction_model.ms_pos_init": dataclasses.replace(
                      PARAMETERS["friction_model.ms_pos_init"], high=torque),
@@ -703,7 +682,7 @@ class ControllerNode(ManagedNode):
 
 def main(args=None) -> int:
     """Run the controller until Ctrl-C, SIGTERM or shutdown; return the exit code."""
-    return run_node(ControllerNode, NODE_NAME, (ControllerNodeError, *PARAMETER_ERRORS), args)
+    return run_node(ControllerNode, NODE_NAME, (NodeStartError, *PARAMETER_ERRORS), args)
 
 
 if __name__ == "__main__":
