@@ -436,6 +436,8 @@ def test_parameters_at_runtime(nodes, ros_node, spin_until):
     result = _set(spin_until, ros_node, controller, "compensation", "linear")
     assert result.successful, result.reason
     drive.wait_state(spin_until, lambda s: s["compensation"] == "linear", more=100)
+    # The other topics up to the same sample: the trace is as long as the shortest of them.
+    drive.wait_samples(spin_until, len(drive.states()))
     states = drive.trace()["states"]
     chosen = [s["compensation"] for s in states]
     k = chosen.index("linear")

@@ -62,7 +62,7 @@ subscriber are matched, else on ``~/start``. Started, in both modes, the plant o
 ticks from then on). DDS matching is not symmetric and under load one side has lagged the
 other by seconds: a realtime plant that ticked at once ran up to 2.7 s open loop. ``plant_state``
 reports the readers each writer has matched (``measurement_readers``, ``ground_truth_readers``,
-``clock_readers``), published at once when they change: a recorder is matched by the plant
+``clock_readers``; every 0.5 s like the rest of it): a recorder is matched by the plant
 itself, not only in the graph, before a run is started for it (``emps_demo`` waits for it).
 ``~/reset`` puts the plant back to rest at sample 0 (``/clock`` restarts at 0, the counters
 too) and announces the new run: ``plant_state`` carries ``run``,
@@ -117,7 +117,6 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
-from rclpy.event_handler import PublisherEventCallbacks
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
@@ -357,16 +356,14 @@ class PlantSimNode(ManagedNode):
         self.running = False
         self._reset_counters()
         get = self.get_parameter
-        # A change in the matched readers is published at once: whoever starts the plant can
-        # see from plant_state that the plant itself (not only the graph) has matched a recorder.
-        matched = PublisherEventCallbacks(matched=self._on_matched)
+        # No matched-event callbacks on these writers: with them, a demo bag once stopped
+        # getting ground_truth and /clock at sample 199 of 501 while measurement went on, which
+        # in this code only a matched count of 0 explains (only those two are sent when
+        # listened to); rmw_fastrtps has had matched-event bugs (ros2/rmw_fastrtps#681).
         self._pub_state = self.create_publisher(DiagnosticArray, "plant_state", STATE_QOS)
-        self._pub_measurement = self.create_publisher(JointState, "measurement", LOOP_QOS,
-                                                      event_callbacks=matched)
-        self._pub_truth = self.create_publisher(JointState, "ground_truth", TRACE_QOS,
-                                                event_callbacks=matched)
-        self._pub_clock = (self.create_publisher(ClockMsg, "/clock", CLOCK_QOS,
-                                                 event_callbacks=matched)
+        self._pub_measurement = self.create_publisher(JointState, "measurement", LOOP_QOS)
+        self._pub_truth = self.create_publisher(JointState, "ground_truth", TRACE_QOS)
+        self._pub_clock = (self.create_publisher(ClockMsg, "/clock", CLOCK_QOS)
                            if get("publish_clock").value else None)
         self._sub_command = self.create_subscription(JointState, "command", self._on_command,
                                                      LOOP_READ_QOS)
@@ -736,11 +733,6 @@ class PlantSimNode(ManagedNode):
             self._watchdog.reset()
         if self.timing_mode == "lockstep":
             self._advance()
-
-    @quiet_on_shutdown
-    def _on_matched(self, status) -> None:
-        if self.sim is not None:
-            self._publish_state()
 
     def _pace_on_readers(self) -> None:
         """Lockstep, every ACK_PACE samples: wait until every reliable reader has all we sent.
