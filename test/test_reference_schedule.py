@@ -48,6 +48,24 @@ def test_a_lost_measurement_is_made_up_for(profile):
     assert _ks(schedule.answer(4, True)) == [4, 5]     # 3 never came: 4 was not sent yet
 
 
+def test_older_samples_are_not_sent_after_several_lost(profile):
+    """Two measurements lost: the answer holds only sample k and k + 1, not the stale k - 1."""
+    schedule = ReferenceSchedule(profile, PERIOD_NS, autostart=True)
+    for k in range(3):
+        schedule.answer(k, True)
+    assert _ks(schedule.answer(5, True)) == [5, 6]
+
+
+def test_a_profile_of_whole_samples_ends_at_its_last_one():
+    """Standstill, 0.5 s: the sample at tau = duration is the end (tau >= duration)."""
+    flat = load_config("reference", "reference_generator")
+    standstill = build_profile("standstill", flat)
+    assert standstill.duration == pytest.approx(0.5)
+    schedule = ReferenceSchedule(standstill, PERIOD_NS, autostart=True)
+    events = [e for k in range(510) for e in schedule.answer(k, True).events]
+    assert events == [(STARTED, 0), (ENDED, 500)]
+
+
 def test_the_samples_are_the_profile_at_their_time(profile):
     """Autostarted at sample 0: sample k is the profile at k Ts and (k + 1) Ts, no offset."""
     schedule = ReferenceSchedule(profile, PERIOD_NS, autostart=True)
