@@ -84,6 +84,16 @@ class Driver:
             self.executor.spin_once(timeout_sec=0.02)
         return future.result()
 
+    def deactivate(self, node: str) -> None:
+        """Deactivate a lifecycle node (``<node>/change_state``); raise DemoError if refused."""
+        from lifecycle_msgs.msg import Transition
+        from lifecycle_msgs.srv import ChangeState
+
+        request = ChangeState.Request()
+        request.transition.id = Transition.TRANSITION_DEACTIVATE
+        if not self.call(ChangeState, f"{node}/change_state", request).success:
+            raise DemoError(f"{node}: deactivate refused")
+
     def trigger(self, name: str) -> str:
         """Call a std_srvs/Trigger service; raise DemoError if it reports failure."""
         from std_srvs.srv import Trigger

@@ -144,9 +144,15 @@ class Run:
             self.driver.executor.spin_once(timeout_sec=0.05)
 
     def finish(self) -> dict[str, int]:
-        """Stop the plant, let the last command through, finalise the bag, stop the others."""
-        codes = {"plant_sim": self.processes["plant_sim"].stop()}
-        self.driver.spin(0.3)
+        """Pause the plant, finalise the bag, then stop the processes.
+
+        The plant is deactivated (it steps no more, its process and writers stay) before the
+        recorder drains: a plant process that exits takes with it what its writers had not
+        delivered yet, and a recorder lagging the lockstep loop (paced only every 500 samples)
+        lost the last 75 samples that way once.
+        """
+        self.driver.deactivate("/plant_sim")
+        codes: dict[str, int] = {}
         recorder = self.processes["recorder"]
         try:
             self.driver.trigger("/recorder/stop")
@@ -155,10 +161,10 @@ class Run:
             log(f"{self.name}: {exc}; stopping the recorder with SIGINT")
             code = None
         codes["recorder"] = recorder.stop() if code is None else code
-        # The other two at once (each stop waits for its process).
+        # The other three at once (each stop waits for its process).
         stoppers = {node: threading.Thread(
             target=lambda n=node: codes.__setitem__(n, self.processes[n].stop()))
-            for node in ("controller", "reference_generator")}
+            for node in ("plant_sim", "controller", "reference_generator")}
         for thread in stoppers.values():
             thread.start()
         for node, thread in stoppers.items():
