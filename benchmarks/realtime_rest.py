@@ -60,10 +60,7 @@ def realtime_run(driver, env, out: pathlib.Path, setup: Setup, scenario: str, mo
     bag_dir = out / "bags" / name
     with launching.node_group(env=env, log_dir=out / "logs" / name) as group:
         run = Run(group, driver, name, scenario, mode, bag_dir, extra=overrides(setup, period))
-        run.wait_ready()
-        driver.trigger("/plant_sim/start")
-        run.wait_sample(samples, round(period * 1e9), 60.0)
-        run.finish()
+        run.record(samples, round(period * 1e9), 60.0)
     data, info = bag_trace(bag_dir, samples, period)
     if info["missing"]:
         print(f"{name}: the bag misses samples (first per topic: {info['missing']}; "

@@ -84,12 +84,7 @@ class Demo:
         started = time.monotonic()
         with launching.node_group(env=self.env, log_dir=self.out / "logs" / name) as group:
             run = Run(group, self.driver, name, scenario, mode, bag_dir)
-            run.wait_ready()
-            ready = time.monotonic()
-            self.driver.trigger("/plant_sim/start")
-            run.wait_sample(samples, self.period_ns, self._timeout(duration))
-            looped = time.monotonic()
-            codes = run.finish()
+            codes, ready, looped = run.record(samples, self.period_ns, self._timeout(duration))
         data, info = bag_trace(bag_dir, samples, self.period)
         times = {"start": round(ready - started, 3), "loop": round(looped - ready, 3),
                  "total": round(time.monotonic() - started, 3)}

@@ -143,6 +143,19 @@ class Run:
             self.check_alive()
             self.driver.executor.spin_once(timeout_sec=0.05)
 
+    def record(self, samples: int, period_ns: int, timeout: float) -> tuple[dict, float, float]:
+        """Start the plant once ready, run ``samples`` samples, end the run.
+
+        Returns the exit codes and the monotonic times at which the nodes were ready and the
+        loop had reached the last sample.
+        """
+        self.wait_ready()
+        ready = time.monotonic()
+        self.driver.trigger("/plant_sim/start")
+        self.wait_sample(samples, period_ns, timeout)
+        looped = time.monotonic()
+        return self.finish(), ready, looped
+
     def finish(self) -> dict[str, int]:
         """Pause the plant, finalise the bag, then stop the processes.
 

@@ -29,6 +29,7 @@ import math
 
 import numpy as np
 
+from emps_plant_sim.checks import is_finite_number
 from emps_plant_sim.params import PlantParams
 from emps_plant_sim.simulator import PlantSimulator
 
@@ -94,8 +95,7 @@ class RigParams:
                     raise ValueError(f"rig parameter '{name}' = {value!r}: must be >= 1")
                 values[field] = value
                 continue
-            if isinstance(value, bool) or not isinstance(value, (int, float)) \
-                    or not math.isfinite(value):
+            if not is_finite_number(value):
                 raise ValueError(f"rig parameter '{name}' = {value!r}: must be a finite number")
             if name not in _MAY_BE_NEGATIVE and value < 0 \
                     or name not in _MAY_BE_NEGATIVE + _MAY_BE_ZERO and value == 0:
