@@ -118,9 +118,11 @@ class Driver:
         The graph here can be ahead of the plant's own matching (discovery is not symmetric):
         a sample the plant sends before it has matched the recorder never reaches the bag.
         """
+        from .nodes.messages import readers_key
+
         late = []
         for topic in PLANT_WRITERS:
-            matched = self.plant_state.get(f"{topic.rsplit('/', 1)[-1]}_readers")
+            matched = self.plant_state.get(readers_key(topic))
             seen = self.node.count_subscribers(topic)
             if matched is None or int(matched) < seen:
                 late.append(f"{topic} (plant: {matched} of {seen} readers)")

@@ -25,6 +25,11 @@ def kv(key: str, value) -> KeyValue:
     return KeyValue(key=key, value=text)
 
 
+def readers_key(topic: str) -> str:
+    """Key in ``plant_state`` of the readers the plant's writer of ``topic`` has matched."""
+    return f"{topic.rsplit('/', 1)[-1]}_readers"
+
+
 def plant_run(msg) -> str:
     """Return the ``run`` of a ``plant_state`` message ("" if none): new at each start, reset."""
     for status in msg.status[:1]:

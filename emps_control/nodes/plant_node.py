@@ -123,7 +123,7 @@ from std_srvs.srv import Trigger
 
 from emps_control.nodes.lifecycle import ManagedNode
 from emps_control.nodes.messages import kv as _kv
-from emps_control.nodes.messages import listened
+from emps_control.nodes.messages import listened, readers_key
 from emps_control.nodes.parameters import (
     AUTOACTIVATE,
     PARAMETER_ERRORS,
@@ -904,7 +904,7 @@ class PlantSimNode(ManagedNode):
                 _kv("latency_p99", self.latency.quantile(0.99)),
                 _kv("latency_max", self.latency.max),
                 _kv("latency_histogram_10us", self.latency.text()),
-                *(_kv(f"{publisher.topic_name.rsplit('/', 1)[-1]}_readers",
+                *(_kv(readers_key(publisher.topic_name),
                       publisher.get_subscription_count())
                   for publisher in (self._pub_measurement, self._pub_truth, self._pub_clock)
                   if publisher is not None),
