@@ -598,6 +598,16 @@ def test_managed_nodes_step_and_command_only_while_active(nodes, ros_node, spin_
         request = ChangeState.Request(transition=Transition(id=transition_id))
         assert _call(spin_until, ros_node, change[name], request).success, nodes.logs()
 
+    # A service is "ready" once this side has matched it; the server may not have matched
+    # this client's reply endpoints yet (discovery is not symmetric) and a request then goes
+    # unanswered. get_state changes nothing: ask until each node has answered once.
+    for client in get.values():
+        assert client.wait_for_service(20.0), client.srv_name
+        for _ in range(6):
+            if spin_until(ros_node, client.call_async(GetState.Request()).done, 5.0):
+                break
+        else:
+            raise AssertionError(f"{client.srv_name} never answered:\n{nodes.logs()}")
     assert state("plant_sim") == state("controller") == "unconfigured"
     assert ros_node.count_publishers("measurement") == 0
     assert ros_node.count_publishers("command") == 0
