@@ -1,4 +1,4 @@
-"""Fault injection into real node processes and the offline loop (README, "Reliability").
+"""Fault injection into real node processes and the offline loop (doc/reliability.md).
 
 Bad inputs, bad parameters, lost messages, a vanished controller, resets, saturation.
 
