@@ -9,13 +9,13 @@ sensitivity peak, the loop with one more sample of delay, and the loop while the
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 
 import numpy as np
 
 from . import margins as mg
+from .cli import write_outputs
 from .design import DISTURBANCE, FEEDBACK_STATES, Design, DesignError, DesignSettings, design
 from .scenario import Setup
 
@@ -137,14 +137,11 @@ def main(argv=None) -> int:
         print(f"emps_design_report: {err}", file=sys.stderr)
         return 2
     print(format_report(result))
-    if args.json:
-        with open(args.json, "w", encoding="utf-8") as handle:
-            json.dump(result, handle, indent=2)
-    if args.plots:
+
+    def plots():
         from .plots import write_loop_plots
-        for path in write_loop_plots(analysis[0], analysis[2], args.plots):
-            print(f"wrote {path}", file=sys.stderr)
-    return 0
+        return write_loop_plots(analysis[0], analysis[2], args.plots)
+    return write_outputs("emps_design_report", args.json, result, args.plots and plots)
 
 
 if __name__ == "__main__":

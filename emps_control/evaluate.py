@@ -7,13 +7,13 @@ and disturbance bandwidth scale, prints a metrics table and optionally writes JS
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 
 import numpy as np
 
 from . import compensation
+from .cli import write_outputs
 from .friction_model import FrictionModelError
 from .metrics import METRIC_KEYS
 from .reference import ReferenceParamError
@@ -185,14 +185,12 @@ def main(argv=None) -> int:
         print(f"emps_evaluate: {err}", file=sys.stderr)
         return 2
     print(format_table(runs))
-    if args.json:
-        with open(args.json, "w", encoding="utf-8") as handle:
-            json.dump({"plant": plant, "runs": runs}, handle, indent=2)
-    if args.plots:
+
+    def plots():
         from .plots import write_evaluation_plots
-        for path in write_evaluation_plots(traces, args.plots):
-            print(f"wrote {path}", file=sys.stderr)
-    return 0
+        return write_evaluation_plots(traces, args.plots)
+    return write_outputs("emps_evaluate", args.json, {"plant": plant, "runs": runs},
+                         args.plots and plots)
 
 
 if __name__ == "__main__":

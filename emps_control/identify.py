@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import math
 import pathlib
 import sys
@@ -39,6 +38,7 @@ import scipy.signal
 import yaml
 
 from .bag_reader import Series, read_series
+from .cli import write_outputs
 from .config import benchmark_file
 
 DEFAULT_LEAD = 0.004
@@ -525,11 +525,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"emps_identify: error: {error}", file=sys.stderr)
         return 2
     print(format_table(result))
-    if args.json:
-        with open(args.json, "w", encoding="utf-8") as handle:
-            json.dump(result, handle, indent=2)
-            handle.write("\n")
-    return 0
+    return write_outputs("emps_identify", args.json, result)
 
 
 if __name__ == "__main__":

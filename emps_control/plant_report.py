@@ -12,13 +12,13 @@ Exit status: 0 on success, 2 on bad parameters (the message names the parameter)
 from __future__ import annotations
 
 import argparse
-import json
-import pathlib
 import sys
 
 from emps_control.config import load_config, load_plant_params
 from emps_plant_sim.params import PlantParamError
 from emps_plant_sim.report import format_table, plant_figures, write_plots
+
+from .cli import write_outputs
 
 
 def main(argv=None) -> int:
@@ -42,23 +42,8 @@ def main(argv=None) -> int:
         print(f"emps_plant_report: bad parameters: {err}", file=sys.stderr)
         return 2
     print(format_table(figures, peak_velocity))
-    if args.json:
-        try:
-            path = pathlib.Path(args.json)
-            path.parent.mkdir(parents=True, exist_ok=True)
-            path.write_text(json.dumps(figures, indent=2) + "\n", encoding="utf-8")
-        except OSError as err:
-            print(f"emps_plant_report: cannot write {args.json}: {err}", file=sys.stderr)
-            return 1
-    if args.plots:
-        try:
-            paths = write_plots(params, peak_velocity, args.plots)
-        except OSError as err:
-            print(f"emps_plant_report: cannot write the plots: {err}", file=sys.stderr)
-            return 1
-        for path in paths:
-            print(f"wrote {path}", file=sys.stderr)
-    return 0
+    return write_outputs("emps_plant_report", args.json, figures,
+                         args.plots and (lambda: write_plots(params, peak_velocity, args.plots)))
 
 
 if __name__ == "__main__":

@@ -19,10 +19,10 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import sys
 
 from . import identify
+from .cli import write_outputs
 from .rig_data import RigData, read_bag, read_record
 from .rig_lqg import lqg_table
 from .rig_observer import observer_check
@@ -107,11 +107,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"emps_rig_replay: error: {error}", file=sys.stderr)
         return 2
     print(format_report(result))
-    if args.json:
-        with open(args.json, "w", encoding="utf-8") as handle:
-            json.dump(_public(result), handle, indent=2)
-            handle.write("\n")
-    return 0
+    return write_outputs("emps_rig_replay", args.json, _public(result))
 
 
 if __name__ == "__main__":
