@@ -64,6 +64,16 @@ def format_report(result: dict) -> str:
     return "\n".join(lines)
 
 
+def _save(fig, path: pathlib.Path) -> pathlib.Path:
+    """Lay out, write and close one figure (closed, so a long replay session keeps no figures)."""
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
 def write_plots(folder: str | pathlib.Path, data: RigData, result: dict, sim: dict) -> list:
     """Measured vs simulated force, the position difference, observer and LQG errors (PNG)."""
     import matplotlib
@@ -84,10 +94,7 @@ def write_plots(folder: str | pathlib.Path, data: RigData, result: dict, sim: di
     ax2.set_ylabel("q_sim - q_meas (um)")
     ax2.set_xlabel("t (s)")
     ax2.set_title(f"position error {result['replay']['position_error_pct']:.4f} %")
-    fig.tight_layout()
-    written.append(folder / "rig_replay.png")
-    fig.savefig(written[-1], dpi=120)
-    plt.close(fig)
+    written.append(_save(fig, folder / "rig_replay.png"))
     obs = result.get("observer")
     if obs is not None:
         fig, ax = plt.subplots(figsize=(10, 4))
@@ -101,10 +108,7 @@ def write_plots(folder: str | pathlib.Path, data: RigData, result: dict, sim: di
         ax.set_xlabel("t (s)")
         ax.set_ylabel("disturbance (N)")
         ax.legend()
-        fig.tight_layout()
-        written.append(folder / "rig_observer.png")
-        fig.savefig(written[-1], dpi=120)
-        plt.close(fig)
+        written.append(_save(fig, folder / "rig_observer.png"))
     lqg = result.get("lqg")
     if lqg is not None:
         fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
@@ -118,8 +122,5 @@ def write_plots(folder: str | pathlib.Path, data: RigData, result: dict, sim: di
         ax2.set_xlabel("t (s)")
         ax2.set_ylabel("q_ref - q (um)")
         ax2.legend(fontsize=7, ncol=5)
-        fig.tight_layout()
-        written.append(folder / "rig_lqg.png")
-        fig.savefig(written[-1], dpi=120)
-        plt.close(fig)
+        written.append(_save(fig, folder / "rig_lqg.png"))
     return [str(p) for p in written]
