@@ -5,6 +5,8 @@ The benchmarks start their processes with ``emps_control.launching`` (``node_gro
 
 from __future__ import annotations
 
+import argparse
+import json
 import os
 import pathlib
 import sys
@@ -71,3 +73,17 @@ def peak_rss_mb(pid: int) -> float | None:
         if line.startswith("VmHWM:"):
             return int(line.split()[1]) / 1024.0
     return None
+
+
+def print_json(result: dict) -> int:
+    """Print a benchmark's results as JSON on stdout, for a run on its own; return 0."""
+    print(json.dumps(result, indent=2, default=str))
+    return 0
+
+
+def add_stress_arguments(parser: argparse.ArgumentParser, kept: str) -> None:
+    """Add the stress runs' common options: their ROS domain, where failed cycles' ``kept`` go."""
+    parser.add_argument("--domain-id", type=int, default=None,
+                        help="ROS_DOMAIN_ID (default: one derived from the pid)")
+    parser.add_argument("--out", type=pathlib.Path, default=None,
+                        help=f"folder for the {kept} of failed cycles (default: a temp folder)")

@@ -19,7 +19,6 @@ import contextlib
 import cProfile
 import dataclasses
 import io
-import json
 import math
 import os
 import pstats
@@ -30,7 +29,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
-from common import best_of, best_of_both, log  # noqa: E402
+from common import best_of, best_of_both, log, print_json  # noqa: E402
 
 BASELINE_HORIZON = 0.1        # s of the reversal scenario (dwell, break-away, start of motion)
 BASELINE_EPS = 1e-3           # rad/s, tanh smoothing velocity of the baseline's Coulomb friction
@@ -412,11 +411,5 @@ def run_offline(with_blas_comparison: bool = True) -> dict:
     return result
 
 
-def main() -> int:
-    """Print the offline results as JSON on stdout."""
-    print(json.dumps(run_offline(), indent=2, default=str))
-    return 0
-
-
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(print_json(run_offline()))

@@ -23,9 +23,9 @@ import sys
 import tempfile
 import time
 
-ROOT = pathlib.Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 
+from common import add_stress_arguments  # noqa: E402,I001
 from emps_control import bag_reader, demo_run, launching  # noqa: E402
 
 RUN_TIME = (0.2, 1.5)    # s of loop before the stop, drawn per cycle
@@ -139,10 +139,7 @@ def main(argv=None) -> int:
     parser.add_argument("--order", choices=("demo", "running"), default="demo")
     parser.add_argument("--pause-recorder", type=float, default=0.0, metavar="S",
                         help="SIGSTOP the recorder for S s mid-run in every cycle")
-    parser.add_argument("--domain-id", type=int, default=None,
-                        help="ROS_DOMAIN_ID (default: one derived from the pid)")
-    parser.add_argument("--out", type=pathlib.Path, default=None,
-                        help="folder for the logs and bags of failed cycles (default: temp)")
+    add_stress_arguments(parser, "logs and bags")
     args = parser.parse_args(argv)
     out = args.out or pathlib.Path(tempfile.mkdtemp(prefix="emps_record_stress_"))
     env = launching.ros_env(args.domain_id)

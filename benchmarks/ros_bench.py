@@ -18,7 +18,8 @@ from pathlib import Path
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
-from common import ROOT, VENV_BIN, cpu_seconds, log, peak_rss_mb, ros_bench_env  # noqa: E402,I001
+from common import (  # noqa: E402,I001
+    ROOT, VENV_BIN, cpu_seconds, log, peak_rss_mb, print_json, ros_bench_env)
 from emps_control import launching  # noqa: E402
 import recorder_bench  # noqa: E402
 
@@ -271,11 +272,5 @@ def run_ros(pingpong_s: float = 10.0, lockstep_s: float = 10.0, realtime_s: floa
     return out
 
 
-def main() -> int:
-    """Print the ROS results as JSON on stdout."""
-    print(json.dumps(run_ros(), indent=2, default=str))
-    return 0
-
-
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(print_json(run_ros()))

@@ -21,9 +21,9 @@ import sys
 import tempfile
 import time
 
-ROOT = pathlib.Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 
+from common import add_stress_arguments  # noqa: E402,I001
 from emps_control import demo_run, launching  # noqa: E402
 
 STOP_WAIT = 5.0       # s from SIGINT until a node counts as hung
@@ -65,10 +65,7 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--cycles", type=int, default=200)
     parser.add_argument("--order", choices=("together", "demo"), default="together")
-    parser.add_argument("--domain-id", type=int, default=None,
-                        help="ROS_DOMAIN_ID (default: one derived from the pid)")
-    parser.add_argument("--out", type=pathlib.Path, default=None,
-                        help="folder for the logs of failed cycles (default: a temp folder)")
+    add_stress_arguments(parser, "logs")
     args = parser.parse_args(argv)
     out = args.out or pathlib.Path(tempfile.mkdtemp(prefix="emps_stop_stress_"))
     env = launching.ros_env(args.domain_id)
