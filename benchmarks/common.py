@@ -9,11 +9,24 @@ import argparse
 import json
 import os
 import pathlib
+import subprocess
 import sys
 import time
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 VENV_BIN = ROOT / ".venv" / "bin"
+
+# What a user of a real-time drive does: ``ros2 run --prefix 'chrt -f 20' ...`` (SCHED_FIFO,
+# inherited by every thread of the node, DDS's included).
+FIFO_PREFIX = ("chrt", "-f", "20")
+
+
+def fifo_allowed() -> bool:
+    """Whether this user may run processes under SCHED_FIFO (root or CAP_SYS_NICE)."""
+    try:
+        return subprocess.run([*FIFO_PREFIX, "true"], capture_output=True).returncode == 0
+    except OSError:
+        return False
 
 
 def log(*parts) -> None:

@@ -9,7 +9,10 @@ the README's bound, ``command_timeout`` + 5 ms; and over the whole run the plant
 100 ms fails) and the longest gap between two measurements as this process receives them
 (which adds this process's own scheduling delays). ``--transport shm`` runs without the
 package's UDP-only Fast DDS profile (Fast DDS's default shared-memory + UDP transports), to
-compare; ``--latency S`` measures the loop's command latency over both instead.
+compare; ``--latency S`` measures the loop's command latency over both instead. ``--fifo`` runs
+the plant, the reference generator and the controllers under SCHED_FIFO (``chrt -f 20``, as
+``ros2 run --prefix``): the configuration of a real-time drive, in which the plant gets a core
+when it needs one (the bound holds only then: it checks once per tick).
 
     .venv/bin/python benchmarks/kill_stress.py --kills 100
 """
@@ -31,6 +34,9 @@ ROOT = pathlib.Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from emps_control import launching  # noqa: E402
+
+sys.path.insert(0, str(ROOT / "benchmarks"))
+from common import FIFO_PREFIX, VENV_BIN, fifo_allowed  # noqa: E402,I001
 
 BOUND_MARGIN = 0.005   # s: the README's bound is command_timeout + this
 FREEZE = 0.1           # s: a longer gap between measurements counts as a freeze
@@ -168,12 +174,21 @@ def compare_latency(domain: int, out: pathlib.Path, seconds: float) -> int:
     return 0
 
 
+def _command(prefix: tuple, executable: str, ros_args: list[str]) -> tuple[str, list[str]]:
+    """Return the executable and arguments of a node run with ``prefix`` (``ros2 run --prefix``)."""
+    if not prefix:
+        return executable, ros_args
+    return prefix[0], [*prefix[1:], str(VENV_BIN / executable), *ros_args]
+
+
 def main(argv=None) -> int:
     """Run the kills; print the trip delays, the bound, the freezes; exit 1 on a violation."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--kills", type=int, default=100)
     parser.add_argument("--transport", choices=("udp", "shm"), default="udp")
     parser.add_argument("--domain-id", type=int, default=None)
+    parser.add_argument("--fifo", action="store_true",
+                        help="run the nodes under SCHED_FIFO (chrt -f 20; root or CAP_SYS_NICE)")
     parser.add_argument("--latency", type=float, default=0.0, metavar="SECONDS",
                         help="instead: the command latency of a realtime loop over shm and udp")
     args = parser.parse_args(argv)
@@ -182,19 +197,28 @@ def main(argv=None) -> int:
     out = pathlib.Path(tempfile.mkdtemp(prefix="emps_kill_stress_"))
     if args.latency:
         return compare_latency(domain, out, args.latency)
+    if args.fifo and not fifo_allowed():
+        print(f"kill_stress: {' '.join(FIFO_PREFIX)} is not permitted here", file=sys.stderr)
+        return 2
+    prefix = FIFO_PREFIX if args.fifo else ()
+
+    def start(group, executable: str, ros_args: list[str], name: str):
+        return group.start(*_command(prefix, executable, ros_args), name=name)
+
     observer = Observer(domain)
     delays: list[float] = []
     skipped = 0
     with launching.node_group(env=env, log_dir=out) as group:
-        plant = group.start("plant_sim", launching.ros_args(params={"timing_mode": "realtime"}),
-                            name="plant_sim")
-        group.start("reference_generator", launching.ros_args(params={"autostart": False}),
-                    name="reference_generator")
-        assert observer.wait(lambda s: s.get("running") == "true", READY), group.logs()
+        plant = start(group, "plant_sim", launching.ros_args(params={"timing_mode": "realtime"}),
+                      "plant_sim")
+        start(group, "reference_generator", launching.ros_args(params={"autostart": False}),
+              "reference_generator")
+        # The plant starts once the first controller has closed the loop.
+        assert observer.wait(lambda s: "command_timeout" in s, READY), group.logs()
         timeout = float(observer.plant()["command_timeout"])
         started = time.monotonic()
         for index in range(args.kills):
-            controller = group.start("controller", [], name=f"controller_{index}")
+            controller = start(group, "controller", [], f"controller_{index}")
             if not controller.wait_for_log(r"\]: ready", READY):
                 raise RuntimeError(controller.log_text())
             in_control = observer.wait(lambda s: s.get("watchdog_tripped") == "false", 20.0)
@@ -219,8 +243,8 @@ def main(argv=None) -> int:
     bound = timeout + BOUND_MARGIN
     over = [d for d in delays if d > bound]
     ordered = sorted(delays)
-    print(f"\ntransport {args.transport}: {len(delays)} kills measured ({skipped} skipped: the "
-          f"plant had tripped while the controller lived)")
+    print(f"\ntransport {args.transport}{', SCHED_FIFO' if args.fifo else ''}: {len(delays)} "
+          f"kills measured ({skipped} skipped: the plant had tripped while the controller lived)")
     print(f"watchdog trip delay: median {statistics.median(delays) * 1e3:.2f} ms, p99 "
           f"{ordered[int(0.99 * (len(ordered) - 1))] * 1e3:.2f} ms, max {ordered[-1] * 1e3:.2f} "
           f"ms; bound {bound * 1e3:g} ms (command_timeout + {BOUND_MARGIN * 1e3:g} ms): "

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import os
-import subprocess
 import sys
 import tempfile
 import time
@@ -19,7 +18,8 @@ from pathlib import Path
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 from common import (  # noqa: E402,I001
-    ROOT, VENV_BIN, cpu_seconds, log, peak_rss_mb, print_json, ros_bench_env)
+    FIFO_PREFIX, ROOT, VENV_BIN, cpu_seconds, fifo_allowed, log, peak_rss_mb, print_json,
+    ros_bench_env)
 from emps_control import launching  # noqa: E402
 import recorder_bench  # noqa: E402
 
@@ -93,19 +93,6 @@ def _recording(bag: Path) -> dict:
     return {"complete": custom.get("emps_recorder.complete") == "true",
             "messages": sum(t["messages"] for t in topics.values()),
             "lost": sum(t["lost"] for t in topics.values()), "topics": topics}
-
-
-# What a user of a real-time drive does: ``ros2 run --prefix 'chrt -f 20' ...`` (SCHED_FIFO,
-# inherited by every thread of the node, DDS's included).
-FIFO_PREFIX = ("chrt", "-f", "20")
-
-
-def fifo_allowed() -> bool:
-    """Whether this user may run processes under SCHED_FIFO (root or CAP_SYS_NICE)."""
-    try:
-        return subprocess.run([*FIFO_PREFIX, "true"], capture_output=True).returncode == 0
-    except OSError:
-        return False
 
 
 def nodes_missing() -> str | None:

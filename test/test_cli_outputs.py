@@ -6,6 +6,7 @@ from emps_control import plant_report
 
 
 def test_the_json_goes_into_a_folder_that_did_not_exist(tmp_path, capsys):
+    """``--json a/b/f.json`` creates the folders and writes parseable JSON ending in a newline."""
     target = tmp_path / "new" / "deeper" / "plant.json"
     assert plant_report.main(["--json", str(target)]) == 0
     figures = json.loads(target.read_text(encoding="utf-8"))
@@ -13,6 +14,7 @@ def test_the_json_goes_into_a_folder_that_did_not_exist(tmp_path, capsys):
 
 
 def test_an_unwritable_output_is_one_line_and_exit_code_1(tmp_path, capsys):
+    """A folder that cannot be made (a file is in the way) is a message and exit 1, no traceback."""
     blocker = tmp_path / "a_file"
     blocker.write_text("not a folder")
     assert plant_report.main(["--json", str(blocker / "plant.json")]) == 1
