@@ -8,11 +8,15 @@ from __future__ import annotations
 
 import argparse
 import json
+import operator
 import os
 import platform
+import re
 import sys
 import time
 import traceback
+
+import yaml
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
@@ -20,55 +24,19 @@ from common import ROOT, log  # noqa: E402
 
 REALTIME_MESSAGES_PER_S = 6 * 1000   # measurement, ground_truth, /clock, reference, command,
                                      # controller_state at 1 kHz
-# name: (goal text, check(value) -> bool | None, format); the goals are issue #6's (the
-# recording ones issue #12's).
-GOALS = {
-    "offline_steps_per_s": (">= 50000", lambda v: v >= 50_000, "{:,.0f}"),
-    "speedup_vs_python_control": (">= 100x", lambda v: v >= 100, "{:.1f}x"),
-    "offline_steps_per_s_single_thread_blas": ("-", None, "{:,.0f}"),
-    "speedup_vs_python_control_cpu": ("-", None, "{:.1f}x"),
-    "evaluation_wall_s": ("-", None, "{:.2f} s"),
-    "evaluation_wall_s_single_thread_blas": ("-", None, "{:.2f} s"),
-    "pingpong_roundtrips_per_s": ("- (baseline, EventsExecutor)", None, "{:,.0f}"),
-    "lockstep_samples_per_s": ("-", None, "{:,.0f}"),
-    "lockstep_to_pingpong_ratio": (">= 0.8", lambda v: v >= 0.8, "{:.2f}"),
-    "pingpong_single_threaded_roundtrips_per_s": ("-", None, "{:,.0f}"),
-    "lockstep_single_threaded_samples_per_s": ("-", None, "{:,.0f}"),
-    "lockstep_single_threaded_to_pingpong_single_threaded_ratio": ("-", None, "{:.2f}"),
-    "pingpong_fifo_roundtrips_per_s": ("-", None, "{:,.0f}"),
-    "lockstep_fifo_samples_per_s": ("-", None, "{:,.0f}"),
-    "lockstep_fifo_to_best_pingpong_ratio": (">= 0.8", lambda v: v >= 0.8, "{:.2f}"),
-    "realtime_latency_p50_ms": ("-", None, "{:.3f} ms"),
-    "realtime_latency_p99_ms": ("< 1 ms", lambda v: v < 1.0, "{:.3f} ms"),
-    "realtime_latency_max_ms": ("-", None, "{:.3f} ms"),
-    "realtime_late_fraction": ("< 0.001", lambda v: v < 0.001, "{:.4f}"),
-    "realtime_deadline_miss_fraction": ("-", None, "{:.4f}"),
-    "realtime_samples_per_s": ("-", None, "{:,.0f}"),
-    "realtime_fifo_latency_p50_ms": ("-", None, "{:.3f} ms"),
-    "realtime_fifo_latency_p99_ms": ("< 1 ms", lambda v: v < 1.0, "{:.3f} ms"),
-    "realtime_fifo_latency_max_ms": ("-", None, "{:.3f} ms"),
-    "realtime_fifo_late_fraction": ("< 0.001", lambda v: v < 0.001, "{:.4f}"),
-    "realtime_fifo_samples_per_s": ("-", None, "{:,.0f}"),
-    "lockstep_recorded_samples_per_s": ("-", None, "{:,.0f}"),
-    "lockstep_recorded_to_lockstep_ratio": ("-", None, "{:.2f}"),
-    "lockstep_recorded_lost_samples": ("0", lambda v: v == 0, "{:.0f}"),
-    "realtime_recorded_deadline_miss_fraction": ("-", None, "{:.4f}"),
-    "recording_deadline_miss_cost_pp": ("<= 1 pp", lambda v: v <= 1.0, "{:+.2f} pp"),
-    "realtime_recorded_latency_p99_ms": ("-", None, "{:.3f} ms"),
-    "realtime_recorded_lost_samples": ("- (counted)", None, "{:.0f}"),
-    "realtime_fifo_recorded_deadline_miss_fraction": ("-", None, "{:.4f}"),
-    "recording_fifo_deadline_miss_cost_pp": ("<= 1 pp", lambda v: v <= 1.0, "{:+.2f} pp"),
-    "realtime_fifo_recorded_latency_p99_ms": ("-", None, "{:.3f} ms"),
-    "realtime_fifo_recorded_lost_samples": ("- (counted)", None, "{:.0f}"),
-    "recorder_messages_per_s": ("-", None, "{:,.0f}"),
-    "recorder_capacity_per_cpu_s": ("-", None, "{:,.0f}"),
-    "recorder_to_realtime_message_rate": (">= 5x", lambda v: v >= 5, "{:.1f}x"),
-    "recorder_capacity_to_realtime_message_rate": (">= 5x", lambda v: v >= 5, "{:.1f}x"),
-    "realtime_single_threaded_latency_p50_ms": ("-", None, "{:.3f} ms"),
-    "realtime_single_threaded_latency_p99_ms": ("-", None, "{:.3f} ms"),
-    "realtime_single_threaded_late_fraction": ("-", None, "{:.4f}"),
-    "realtime_single_threaded_samples_per_s": ("-", None, "{:,.0f}"),
-}
+# The figures, their goals and formats: benchmarks/goals.yaml (data, in the table's order).
+GOALS = yaml.safe_load((ROOT / "benchmarks" / "goals.yaml").read_text(encoding="utf-8"))
+_COMPARISONS = {">=": operator.ge, "<=": operator.le, "<": operator.lt, ">": operator.gt,
+                "": operator.eq}
+
+
+def goal_check(goal: str):
+    """Return ``check(value) -> bool`` for a goal like ``>= 0.8`` or ``< 1 ms``; None for ``-``."""
+    match = re.match(r"\s*(>=|<=|<|>|)\s*(-?\d[\d_.]*)", goal)
+    if goal.startswith("-") or match is None:
+        return None
+    compare, bound = _COMPARISONS[match.group(1)], float(match.group(2))
+    return lambda value: compare(value, bound)
 
 
 def _get(tree, *keys):
@@ -164,7 +132,8 @@ def summarise(offline: dict | None, ros: dict | None, notes: dict) -> dict:
 def table(summary: dict) -> str:
     """Fixed-width table: figure, value, goal, pass/fail."""
     rows = [("figure", "value", "goal", "result")]
-    for key, (goal, check, fmt) in GOALS.items():
+    for key, spec in GOALS.items():
+        goal, check, fmt = spec["goal"], goal_check(spec["goal"]), spec["format"]
         value = summary.get(key)
         if value is None:
             rows.append((key, "n/a", goal, "n/a"))
