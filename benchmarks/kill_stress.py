@@ -132,7 +132,7 @@ def compare_latency(domain: int, out: pathlib.Path, seconds: float) -> int:
     The plant's own command latency histogram (``plant_state``): from publishing a
     measurement to receiving the command that answers it, over ``seconds`` of the loop.
     """
-    from emps_control.nodes.plant_node import LatencyHistogram
+    from emps_control.nodes.latency import LatencyHistogram
 
     results = {}
     for transport in ("shm", "udp"):

@@ -146,7 +146,7 @@ def _window_latency(first: dict, last: dict) -> dict | None:
     upper bin edges, the maximum that of the highest bin used (the plant's own maximum if
     that is the last bin, which collects >= 10 ms).
     """
-    from emps_control.nodes.plant_node import LatencyHistogram
+    from emps_control.nodes.latency import LatencyHistogram
 
     def histogram(values: dict) -> LatencyHistogram:
         return LatencyHistogram.parse(values.get("latency_histogram_10us", ""),

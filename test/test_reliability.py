@@ -739,13 +739,19 @@ def _plant_state(ros_node):
 
 
 @pytest.mark.ros
-def test_plant_rejects_bad_commands_and_watchdog_zeroes_the_torque(nodes, ros_node, spin_until):
-    """Realtime: invalid commands are counted; without commands the torque goes to zero."""
+def test_plant_counts_invalid_commands_and_keeps_the_held_one(nodes, ros_node, spin_until):
+    """Realtime: commands reach the validation (test_plant_loop.py has every case) and count.
+
+    The watchdog's wiring is tested with real controllers (lockstep:
+    test_managed_nodes_step_and_command_only_while_active; realtime, with the re-sync:
+    test_killed_controller_trips_the_watchdog_and_a_new_one_resyncs); its rules, holding a
+    missed command and the re-sync window in test_plant_loop.py.
+    """
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import JointState
 
-    plant = nodes.start("plant_sim", launching.ros_args(params={
-        "timing_mode": "realtime", "command_timeout": 0.02}), name="plant_sim")
+    plant = nodes.start("plant_sim", launching.ros_args(params={"timing_mode": "realtime"}),
+                        name="plant_sim")
     assert plant.wait_for_log(r"\]: ready", READY), plant.log_text()
     state = _plant_state(ros_node)
     qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
@@ -754,12 +760,10 @@ def test_plant_rejects_bad_commands_and_watchdog_zeroes_the_torque(nodes, ros_no
 
     def on_meas(msg):
         latest["ns"] = _ns(msg.header.stamp)
-        if answering[0]:
-            cmd = JointState(name=["motor"], effort=[2.0])
-            cmd.header.stamp = msg.header.stamp
-            pub.publish(cmd)
+        cmd = JointState(name=["motor"], effort=[2.0])
+        cmd.header.stamp = msg.header.stamp
+        pub.publish(cmd)
 
-    answering = [True]
     ros_node.create_subscription(JointState, "measurement", on_meas, qos)
     ros_node.create_subscription(JointState, "ground_truth",
                                  lambda m: latest.update(torque=m.effort[0]), qos)
@@ -770,76 +774,11 @@ def test_plant_rejects_bad_commands_and_watchdog_zeroes_the_torque(nodes, ros_no
         cmd.header.stamp = _stamp(latest["ns"])
         pub.publish(cmd)
     for name, effort in ((["screw"], [1.0]), (["motor", "x"], [1.0])):
-        cmd = JointState(name=name, effort=effort)
-        pub.publish(cmd)
+        pub.publish(JointState(name=name, effort=effort))
     assert spin_until(ros_node, lambda: state.get("invalid_commands") == "5", 5.0), state
     # (0 V if the test node itself was more than command_timeout late meanwhile)
     assert float(state["u_held"]) in (2.0, 0.0) and plant.running
     assert latest["torque"] > 0.0
-    answering[0] = False                      # the controller is gone
-    assert spin_until(ros_node, lambda: state.get("watchdog_tripped") == "true", 5.0), state
-    delay = float(state["watchdog_trip_delay"])
-    print(f"watchdog tripped {delay * 1e3:.1f} ms after the last valid command "
-          f"(command_timeout 20 ms, realtime 1 kHz)")
-    assert delay < 0.02 + 0.05 and float(state["u_held"]) == 0.0
-    assert spin_until(ros_node, lambda: abs(latest["torque"]) < 1e-6, 2.0), latest
-    # A stale command (an old stamp) does not resume control; one for the current sample does.
-    cmd = JointState(name=["motor"], effort=[3.0])
-    cmd.header.stamp = _stamp(max(0, latest["ns"] - 200 * TS_NS))
-    pub.publish(cmd)
-    spin_until(ros_node, lambda: False, 0.6)
-    assert state["watchdog_tripped"] == "true" and float(state["u_held"]) == 0.0, state
-    answering[0] = True
-    assert spin_until(ros_node, lambda: state.get("watchdog_tripped") == "false", 5.0), state
-    assert int(state["watchdog_trips"]) >= 1   # the test node itself may miss 5 ms now and then
-
-
-@pytest.mark.ros
-def test_lockstep_miss_holds_the_command_then_the_watchdog_zeroes_it(nodes, ros_node,
-                                                                     spin_until):
-    """Lockstep: a miss holds the last command; misses spanning command_timeout zero it.
-
-    command_timeout is 3 samples here; an answer to the current sample resumes control.
-    """
-    from rclpy.qos import QoSProfile, ReliabilityPolicy
-    from sensor_msgs.msg import JointState
-
-    plant = nodes.start("plant_sim", launching.ros_args(params={
-        "timing_mode": "lockstep", "lockstep_timeout": 0.05, "command_timeout": 0.003}),
-        name="plant_sim")
-    assert plant.wait_for_log(r"\]: ready", READY), plant.log_text()
-    state = _plant_state(ros_node)
-    history = []
-    from diagnostic_msgs.msg import DiagnosticArray
-    ros_node.create_subscription(DiagnosticArray, "plant_state",
-                                 lambda m: history.append(_values(m)), 100)
-    qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-    pub = ros_node.create_publisher(JointState, "command", qos)
-    held = []            # samples offered while the test node does not answer
-    answering = [10]     # answer this many samples with 2 V, then go quiet
-
-    def on_meas(msg):
-        if answering[0] > 0:
-            answering[0] -= 1
-            cmd = JointState(name=["motor"], effort=[2.0])
-            cmd.header.stamp = msg.header.stamp
-            pub.publish(cmd)
-        else:
-            held.append(_ns(msg.header.stamp) // TS_NS)
-
-    ros_node.create_subscription(JointState, "measurement", on_meas, qos)
-    assert spin_until(ros_node, lambda: len(held) >= 6, 30.0), (held, state)
-    assert spin_until(ros_node, lambda: state.get("watchdog_tripped") == "true", 5.0), state
-    misses = int(state["lockstep_misses"])
-    assert misses >= 3 and float(state["u_held"]) == 0.0, state
-    first = [h for h in history if h.get("lockstep_misses") == "1"]
-    assert first and float(first[0]["u_held"]) == 2.0, history      # held, not zeroed
-    assert first[0]["watchdog_tripped"] == "false", first[0]
-    assert plant.running
-    answering[0] = 10**9                      # the controller is back
-    assert spin_until(ros_node, lambda: state.get("watchdog_tripped") == "false"
-                      and float(state.get("u_held", 0.0)) == 2.0, 10.0), state
-    assert int(state["watchdog_trips"]) == 1
 
 
 @pytest.mark.ros

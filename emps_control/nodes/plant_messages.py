@@ -1,0 +1,37 @@
+"""The plant's messages built from the simulator's and the loop's values (doc/nodes/plant_sim.md).
+
+One place for the layouts of ``measurement``, ``ground_truth`` and ``plant_state``, so that the
+node only says when to publish them.
+"""
+
+from __future__ import annotations
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Header
+
+from emps_control.nodes.messages import kv
+
+NAN = float("nan")
+
+
+def measurement_msg(stamp, meas) -> JointState:
+    """Return a sample's tacho motor velocity (rad/s) and encoder carriage position (m)."""
+    return JointState(header=Header(stamp=stamp), name=["motor", "carriage"],
+                      position=[NAN, meas.carriage_position], velocity=[meas.motor_velocity, NAN])
+
+
+def truth_msg(stamp, t) -> JointState:
+    """Return the true state: angles, velocities, motor / friction torque, load force."""
+    return JointState(header=Header(stamp=stamp), name=["motor", "screw", "carriage"],
+                      position=[t.motor_angle, t.screw_angle, t.carriage_position],
+                      velocity=[t.motor_velocity, t.screw_velocity, t.carriage_velocity],
+                      effort=[t.motor_torque, t.friction_torque, t.load_force])
+
+
+def state_msg(stamp, name: str, values: dict, ok: bool, message: str) -> DiagnosticArray:
+    """``plant_state``: one status, OK or WARN, with ``values`` as key-values (exact floats)."""
+    status = DiagnosticStatus(level=DiagnosticStatus.OK if ok else DiagnosticStatus.WARN,
+                              name=name, hardware_id="emps_plant_sim", message=message,
+                              values=[kv(key, value) for key, value in values.items()])
+    return DiagnosticArray(header=Header(stamp=stamp), status=[status])
