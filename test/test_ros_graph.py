@@ -488,6 +488,10 @@ def test_parameters_at_runtime(nodes, ros_node, spin_until):
     assert result.successful, result.reason
     assert spin_until(ros_node, lambda: drive.plant_state is not None
                       and drive.plant_state["lockstep_misses"] == "0", 5.0)
+    result = _set(spin_until, ros_node, plant, "command_timeout", 0.02)   # reaches the loop
+    assert result.successful, result.reason
+    assert spin_until(ros_node, lambda: drive.plant_state["command_timeout"] == "0.02", 5.0), \
+        drive.plant_state
 
 
 @pytest.mark.slow
