@@ -10,6 +10,9 @@ setup(
     name=PACKAGE,
     version="0.1.0",
     packages=[PACKAGE, f"{PACKAGE}.nodes", "emps_plant_sim"],
+    # The parameter schemas are package data: the modules that validate with them find them
+    # next to themselves in a source tree, an editable install, a wheel or a colcon install.
+    package_data={PACKAGE: ["schema/*.yaml"], "emps_plant_sim": ["schema/*.yaml"]},
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),

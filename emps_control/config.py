@@ -3,7 +3,8 @@
 The plant's parameters (``config/plant.yaml``) are loaded here, not in ``emps_plant_sim``: the
 files are this package's, the physics only validates what it is given.
 
-Also where the shipped EMPS benchmark record is (``data/emps_benchmark``).
+Also where the shipped EMPS benchmark record is (``data/emps_benchmark``) and each node's
+parameter schema (package data: ``emps_control/schema``, plant_sim's in ``emps_plant_sim``).
 """
 
 from __future__ import annotations
@@ -13,10 +14,15 @@ import pathlib
 
 import yaml
 
+from emps_plant_sim import parameter_schema
 from emps_plant_sim.params import PARAMETER_NAMES, PlantParams
 
 PACKAGE = "emps_control"
 _SOURCE_ROOT = pathlib.Path(__file__).resolve().parent.parent
+SCHEMA_DIR = pathlib.Path(__file__).resolve().parent / "schema"
+NODES = {"plant_sim": "plant", "controller": "controller",
+         "reference_generator": "reference", "recorder": "recorder", "rig": "rig"}
+"""Each schema's node name -> its parameter file config/<name>.yaml."""
 
 
 def _package_dir(name: str) -> pathlib.Path:
@@ -42,6 +48,12 @@ def benchmark_file(name: str) -> pathlib.Path:
 def config_file(name: str) -> pathlib.Path:
     """Path of ``config/<name>.yaml``."""
     return config_dir() / f"{name}.yaml"
+
+
+def node_schema(node: str) -> parameter_schema.Schema:
+    """Return the parameter schema of ``node`` (a key of :data:`NODES`)."""
+    directory = parameter_schema.SCHEMA_DIR if node == "plant_sim" else SCHEMA_DIR
+    return parameter_schema.load_schema(directory, node)
 
 
 def _flatten(tree: dict, prefix: str = "") -> dict:

@@ -32,14 +32,19 @@ import control
 import numpy as np
 import scipy.linalg
 
-from emps_plant_sim.checks import is_finite_number
+from emps_plant_sim.checks import ParameterError
 from emps_plant_sim.model import LinearModel, linear_model
 from emps_plant_sim.params import PlantParams
+
+from .config import node_schema
 
 _LQR_KEYS = ("position_tolerance", "twist_tolerance", "motor_velocity_tolerance",
              "screw_velocity_tolerance", "torque_tolerance", "control_tolerance")
 _LQE_KEYS = ("motor_torque_noise", "load_torque_noise", "disturbance_noise", "tacho_noise",
              "encoder_noise")
+SCHEMA = node_schema("controller")
+_NAMES = ("sample_period", "design_delay", "disturbance_bandwidth_scale",
+          *(f"lqr.{k}" for k in _LQR_KEYS), *(f"lqe.{k}" for k in _LQE_KEYS))
 # Observer state: the plant's five states, the disturbance x_d and the previous command.
 STATES = 7
 DISTURBANCE, PREVIOUS_COMMAND = 5, 6
@@ -48,6 +53,12 @@ FEEDBACK_STATES = [0, 1, 2, 3, 4, PREVIOUS_COMMAND]   # what the LQR weighs and 
 
 class DesignError(ValueError):
     """A controller design parameter is invalid or the design fails."""
+
+
+class DesignParamError(ParameterError, DesignError):
+    """A design parameter breaks a rule of the controller schema (or a relation)."""
+
+    owner = "controller"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -63,24 +74,21 @@ class DesignSettings:
     @classmethod
     def from_dict(cls, flat: dict) -> "DesignSettings":
         """Read sample_period, design_delay, disturbance_bandwidth_scale, lqr.*, lqe.*."""
-        def number(name, low=0.0, strict=True):
-            if name not in flat:
-                raise DesignError(f"controller parameter '{name}' is missing")
-            value = flat[name]
-            if not is_finite_number(value) or value < low or (strict and value == low):
-                raise DesignError(f"controller parameter '{name}' = {value!r}: must be a "
-                                  f"finite number {'>' if strict else '>='} {low:g}")
-            return float(value)
+        values = SCHEMA.validate(flat, DesignParamError, _NAMES)
         settings = cls(
-            sample_period=number("sample_period"),
-            design_delay=number("design_delay", strict=False),
-            disturbance_bandwidth_scale=number("disturbance_bandwidth_scale"),
-            lqr={k: number(f"lqr.{k}") for k in _LQR_KEYS},
-            lqe={k: number(f"lqe.{k}") for k in _LQE_KEYS})
-        if settings.design_delay > settings.sample_period * (1 + 1e-9):
-            raise DesignError(f"controller parameter 'design_delay' = {settings.design_delay!r} "
-                              f"s: must not exceed sample_period = {settings.sample_period} s")
+            sample_period=values["sample_period"],
+            design_delay=values["design_delay"],
+            disturbance_bandwidth_scale=values["disturbance_bandwidth_scale"],
+            lqr={k: values[f"lqr.{k}"] for k in _LQR_KEYS},
+            lqe={k: values[f"lqe.{k}"] for k in _LQE_KEYS})
+        settings.design_delay_within_sample()
         return settings
+
+    def design_delay_within_sample(self) -> None:
+        """Relation check: the modelled delay is at most one sample."""
+        if self.design_delay > self.sample_period * (1 + 1e-9):
+            raise DesignParamError("design_delay", f"must not exceed sample_period = "
+                                   f"{self.sample_period} s", self.design_delay)
 
 
 @dataclasses.dataclass(frozen=True)

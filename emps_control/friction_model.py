@@ -5,54 +5,42 @@ from __future__ import annotations
 import dataclasses
 import math
 
-from emps_plant_sim.checks import is_finite_number
+from emps_plant_sim.checks import ParameterError
+
+from .config import node_schema
+
+SCHEMA = node_schema("controller")
 
 
 class FrictionModelError(ValueError):
     """A friction model parameter is invalid."""
 
 
+class FrictionModelParamError(ParameterError, FrictionModelError):
+    """A friction model parameter breaks a rule of the controller schema."""
+
+    owner = "controller"
+
+
 @dataclasses.dataclass(frozen=True)
 class FrictionModelParams:
-    """Initial break-away torques and adaptation settings (config/controller.yaml)."""
+    """Initial break-away torques and adaptation settings (controller schema: friction_model.*)."""
 
-    ms_pos_init: float           # N m, > 0
-    ms_neg_init: float           # N m, < 0
-    deadband_counts: int         # |position error| <= this many counts gives zero output
-    adaptation_window: float     # m/s, |reference velocity| below which adaptation may run
-    adaptation_time_constant: float   # s, first-order lag that averages x_ed
+    ms_pos_init: float
+    ms_neg_init: float
+    deadband_counts: int
+    adaptation_window: float
+    adaptation_time_constant: float
     enable: bool
     adapt: bool
 
     @classmethod
     def from_dict(cls, flat: dict) -> "FrictionModelParams":
-        """Read the ``friction_model.*`` parameters, validating each."""
-        def get(name):
-            key = f"friction_model.{name}"
-            if key not in flat:
-                raise FrictionModelError(f"controller parameter '{key}' is missing")
-            return flat[key]
-        values = {name: get(name) for name in (
-            "ms_pos_init", "ms_neg_init", "deadband_counts", "adaptation_window",
-            "adaptation_time_constant", "enable", "adapt")}
-        for name in ("ms_pos_init", "ms_neg_init", "adaptation_window", "adaptation_time_constant"):
-            v = values[name]
-            if not is_finite_number(v):
-                raise FrictionModelError(f"friction_model.{name} = {v!r}: must be a finite number")
-            values[name] = float(v)
-        if values["ms_pos_init"] < 0:
-            raise FrictionModelError("friction_model.ms_pos_init must be >= 0 (M_S+)")
-        if values["ms_neg_init"] > 0:
-            raise FrictionModelError("friction_model.ms_neg_init must be <= 0 (M_S- is negative)")
-        for name in ("adaptation_window", "adaptation_time_constant"):
-            if values[name] <= 0:
-                raise FrictionModelError(f"friction_model.{name} must be > 0")
-        if not isinstance(values["deadband_counts"], int) or values["deadband_counts"] < 0:
-            raise FrictionModelError("friction_model.deadband_counts must be an integer >= 0")
-        for name in ("enable", "adapt"):
-            if not isinstance(values[name], bool):
-                raise FrictionModelError(f"friction_model.{name} must be a bool")
-        return cls(**values)
+        """Read the ``friction_model.*`` parameters, validated with the controller schema."""
+        names = [field.name for field in dataclasses.fields(cls)]
+        values = SCHEMA.validate(flat, FrictionModelParamError,
+                                 [f"friction_model.{name}" for name in names])
+        return cls(**{name: values[f"friction_model.{name}"] for name in names})
 
 
 class FrictionModel:

@@ -23,8 +23,11 @@ from typing import NamedTuple
 
 import numpy as np
 
-from emps_plant_sim.checks import ParameterError, is_finite_number
+from emps_plant_sim.checks import ParameterError
 
+from .config import node_schema
+
+SCHEMA = node_schema("reference_generator")
 PROFILE_NAMES = ("unidirectional", "reversal", "standstill")
 DEFAULT_SAMPLE_PERIOD = 0.001  # s, the control loop's period
 # Relative round-off allowed when the builder snaps a transition's end onto its exact target.
@@ -257,31 +260,26 @@ class Profile:
         )
 
 
-def _number(params: dict, name: str, *, positive: bool = False, default=None) -> float:
-    """Fetch a finite real parameter, so errors name the key the user wrote."""
+def _number(params: dict, name: str, *, default=None, rule: str | None = None) -> float:
+    """Fetch a parameter checked by the schema's rule ``rule`` (default: ``name``'s)."""
     if name not in params:
         if default is not None:
             return float(default)
         raise ReferenceParamError(name, "is required", None)
     value = params[name]
-    if not is_finite_number(value):
-        raise ReferenceParamError(name, "must be a finite real number", value)
-    value = float(value)
-    if positive and value <= 0.0:
-        raise ReferenceParamError(name, "must be > 0", value)
-    if not positive and value < 0.0:
-        raise ReferenceParamError(name, "must be >= 0", value)
-    return value
+    problem = SCHEMA.rules[rule or name].problem(value)
+    if problem:
+        raise ReferenceParamError(name, problem, value)
+    return float(value)
 
 
 def _motion_params(params: dict) -> dict:
     """Validate the parameters common to the moving profiles."""
     out = {
-        key: _number(params, key, positive=True)
-        for key in ("distance", "peak_velocity", "peak_acceleration", "jerk")
+        key: _number(params, key)
+        for key in ("distance", "peak_velocity", "peak_acceleration", "jerk", "dwell_before",
+                    "dwell_after")
     }
-    for key in ("dwell_before", "dwell_after"):
-        out[key] = _number(params, key)
     return out
 
 
@@ -348,7 +346,7 @@ def _standstill(params: dict, ts: float) -> Profile:
     key = "standstill_duration"
     if key not in params and "duration" in params:
         key = "duration"
-    duration = _number(params, key, positive=True)
+    duration = _number(params, key, rule="standstill_duration")
     return ProfileBuilder(ts).mark("start").mark("end").hold(duration).build("standstill")
 
 
@@ -366,7 +364,7 @@ def build_profile(name: str | None, params: dict) -> Profile:
     if name not in PROFILE_NAMES:
         rule = f"unknown profile; choose one of {PROFILE_NAMES}"
         raise ReferenceParamError("profile", rule, name)
-    ts = _number(params, "sample_period", positive=True, default=DEFAULT_SAMPLE_PERIOD)
+    ts = _number(params, "sample_period", default=DEFAULT_SAMPLE_PERIOD)
     if name == "standstill":
         return _standstill(params, ts)
     motion = _motion_params(params)

@@ -29,85 +29,59 @@ import math
 
 import numpy as np
 
-from emps_plant_sim.checks import is_finite_number
+from emps_plant_sim.checks import ParameterError
 from emps_plant_sim.params import PlantParams
 from emps_plant_sim.simulator import PlantSimulator
 
-from .config import load_config, load_params
+from .config import load_config, load_params, node_schema
 
 NODE = "rig"
 """Node name of ``config/rig.yaml``."""
 
 _SCREW_INERTIA = 1e-9  # kg (i = 1): token load-side inertia, the carriage carries the rest
 
-_RIG_FIELDS = {
-    "rig.mass": "mass", "rig.viscous": "viscous", "rig.coulomb_pos": "coulomb_pos",
-    "rig.coulomb_neg": "coulomb_neg", "rig.offset": "offset", "drive.gain": "gain",
-    "drive.saturation": "saturation", "drive.sample_period": "sample_period",
-    "drive.encoder_resolution": "encoder_resolution", "controller.kp": "kp",
-    "controller.kv": "kv", "controller.delay_samples": "delay_samples",
-    "simulator.motor_mass_fraction": "motor_mass_fraction",
-    "simulator.coupling_resonance_hz": "coupling_resonance_hz",
-    "simulator.coupling_damping_ratio": "coupling_damping_ratio",
-    "simulator.current_loop_time_constant": "current_loop_time_constant",
-    "simulator.internal_steps": "internal_steps",
-}
-_INTEGERS = ("controller.delay_samples", "simulator.internal_steps")
-_MAY_BE_NEGATIVE = ("rig.offset",)
-_MAY_BE_ZERO = ("rig.viscous", "rig.coulomb_pos", "rig.coulomb_neg", "controller.delay_samples")
 _BREAKAWAY_KEYS = ("friction_model.ms_pos_init", "friction_model.ms_neg_init")
+SCHEMA = node_schema(NODE)
+_MODEL_GROUPS = ("rig.", "drive.", "controller.", "simulator.")
+_MODEL_NAMES = tuple(name for name in SCHEMA.rules if name.startswith(_MODEL_GROUPS))
+"""The parameters of :class:`RigParams`: its fields, named by the last part (``rig.mass``)."""
+
+
+class RigParamError(ParameterError):
+    """A rig parameter breaks a rule; the message names the parameter and the rule."""
+
+    owner = "rig"
+
+
+_TYPES = {"double": float, "int": int}
+_Fields = dataclasses.make_dataclass(
+    "_Fields", [(name.rsplit(".", 1)[1], _TYPES[SCHEMA.rules[name].type])
+                for name in _MODEL_NAMES], frozen=True)
 
 
 @dataclasses.dataclass(frozen=True)
-class RigParams:
-    """Rigid rig on the load side (kg, N, N s/m, V, s, m) and its simulator mapping."""
+class RigParams(_Fields):
+    """Rigid rig on the load side (kg, N, N s/m, V, s, m) and its simulator mapping.
 
-    mass: float
-    viscous: float
-    coulomb_pos: float
-    coulomb_neg: float
-    offset: float
-    gain: float
-    saturation: float
-    sample_period: float
-    encoder_resolution: float
-    kp: float
-    kv: float
-    delay_samples: int
-    motor_mass_fraction: float
-    coupling_resonance_hz: float
-    coupling_damping_ratio: float
-    current_loop_time_constant: float
-    internal_steps: int
+    The fields are the schema's ``rig.*``, ``drive.*``, ``controller.*`` and ``simulator.*``
+    parameters, each named by the last part of its name (``mass``, ``gain``, ``kp``).
+    """
 
     @classmethod
     def from_dict(cls, flat: dict) -> "RigParams":
-        """Build from the flat ``rig`` parameters (``rig.mass`` ...), validating each."""
-        values = {}
-        for name, field in _RIG_FIELDS.items():
-            if name not in flat:
-                raise ValueError(f"rig parameter '{name}' is missing")
-            value = flat[name]
-            if name in _INTEGERS:
-                if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-                    raise ValueError(f"rig parameter '{name}' = {value!r}: must be an integer >= 0")
-                if name == "simulator.internal_steps" and value < 1:
-                    raise ValueError(f"rig parameter '{name}' = {value!r}: must be >= 1")
-                values[field] = value
-                continue
-            if not is_finite_number(value):
-                raise ValueError(f"rig parameter '{name}' = {value!r}: must be a finite number")
-            if name not in _MAY_BE_NEGATIVE and value < 0 \
-                    or name not in _MAY_BE_NEGATIVE + _MAY_BE_ZERO and value == 0:
-                rule = ">= 0" if name in _MAY_BE_ZERO else "> 0"
-                raise ValueError(f"rig parameter '{name}' = {value!r}: must be {rule}")
-            values[field] = float(value)
-        if values["motor_mass_fraction"] >= 1.0:
-            raise ValueError("rig parameter 'simulator.motor_mass_fraction' must be < 1")
-        if values["coupling_resonance_hz"] <= 2.0 / values["sample_period"]:
-            raise ValueError("rig parameter 'simulator.coupling_resonance_hz' must lie well "
-                             "above the Nyquist frequency (> 2 / sample_period) to be rigid")
-        return cls(**values)
+        """Build from the flat ``rig`` parameters (``rig.mass`` ...): the schema, the relation."""
+        values = SCHEMA.validate(flat, RigParamError, _MODEL_NAMES)
+        rig = cls(**{name.rsplit(".", 1)[1]: value for name, value in values.items()})
+        rig.resonance_above_nyquist()
+        return rig
+
+    def resonance_above_nyquist(self) -> None:
+        """Relation check: the coupling mode lies well above Nyquist, so the mapping is rigid."""
+        if self.coupling_resonance_hz <= 2.0 / self.sample_period:
+            raise RigParamError("simulator.coupling_resonance_hz", "must lie well above the "
+                                f"Nyquist frequency (> 2 / drive.sample_period = "
+                                f"{2.0 / self.sample_period:g} Hz) to be rigid",
+                                self.coupling_resonance_hz)
 
     def friction(self, velocity):
         """Friction plus offset of the rig's model at ``velocity`` (N, arrays allowed)."""
@@ -146,6 +120,8 @@ def load_rig_config(params_files=()) -> dict:
             raise ValueError(f"{path}: no rig parameters (a 'rig' section, or rig.* under "
                              "plant_sim as written by emps_identify --units load)")
         flat.update(found)
+    observer = [name for name in SCHEMA.rules if name not in _MODEL_NAMES]
+    flat.update(SCHEMA.validate(flat, RigParamError, observer))
     return flat
 
 

@@ -5,55 +5,17 @@ from __future__ import annotations
 import dataclasses
 import math
 
-from .checks import ParameterError, is_finite_number
+from .checks import ParameterError
+from .parameter_schema import SCHEMA_DIR, load_schema
 
-# Parameter name in config/plant.yaml -> dataclass field, for everything the physics uses.
-_FIELDS = {
-    "sample_period": "sample_period",
-    "internal_step": "internal_step",
-    "seed": "seed",
-    "amplifier.gain": "amp_gain",
-    "amplifier.saturation": "saturation",
-    "amplifier.current_loop_time_constant": "current_time_constant",
-    "amplifier.command_delay": "command_delay",
-    "motor.inertia": "motor_inertia",
-    "coupling.stiffness": "stiffness",
-    "coupling.damping": "damping",
-    "screw.inertia": "screw_inertia",
-    "screw.lead": "lead",
-    "carriage.mass": "carriage_mass",
-    "friction.coulomb_pos": "coulomb_pos",
-    "friction.coulomb_neg": "coulomb_neg",
-    "friction.breakaway_pos": "breakaway_pos",
-    "friction.breakaway_neg": "breakaway_neg",
-    "friction.viscous": "viscous",
-    "friction.stribeck_velocity": "stribeck_velocity",
-    "friction_wheel.engaged": "wheel_engaged",
-    "friction_wheel.coulomb": "wheel_coulomb",
-    "friction_wheel.breakaway": "wheel_breakaway",
-    "friction_wheel.viscous": "wheel_viscous",
-    "tacho.gain": "tacho_gain",
-    "tacho.noise_std": "tacho_noise_std",
-    "tacho.offset": "tacho_offset",
-    "tacho.adc_bits": "tacho_adc_bits",
-    "tacho.adc_range": "tacho_adc_range",
-    "encoder.resolution": "encoder_resolution",
-}
-PARAMETER_NAMES = tuple(_FIELDS)
-_POSITIVE = (
-    "sample_period", "internal_step", "amplifier.gain", "amplifier.saturation",
-    "amplifier.current_loop_time_constant", "motor.inertia", "coupling.stiffness",
-    "screw.inertia", "screw.lead", "carriage.mass", "tacho.gain", "tacho.adc_range",
-    "encoder.resolution",
-)
-_NON_NEGATIVE = (
-    "coupling.damping", "friction.coulomb_pos", "friction.coulomb_neg", "friction.breakaway_pos",
-    "friction.breakaway_neg", "friction.viscous", "friction.stribeck_velocity",
-    "friction_wheel.coulomb", "friction_wheel.breakaway", "friction_wheel.viscous",
-    "tacho.noise_std", "amplifier.command_delay",
-)
 MAX_DELAY_SAMPLES = 4   # a command delay beyond this is a broken drive, not a model of one
-_INTEGERS = {"seed": (0, 2**31 - 1), "tacho.adc_bits": (0, 32)}
+SCHEMA = load_schema(SCHEMA_DIR, "plant_sim")
+"""The plant_sim node's parameter schema: the physics' rules and the node's."""
+
+
+def _parameter(name: str):
+    """Return a field read from the schema's parameter ``name`` (its type and rules)."""
+    return dataclasses.field(metadata={"parameter": name})
 
 
 class PlantParamError(ParameterError):
@@ -64,92 +26,80 @@ class PlantParamError(ParameterError):
 
 @dataclasses.dataclass(frozen=True)
 class PlantParams:
-    """Physical parameters of the drive (SI units, see config/plant.yaml for their meaning)."""
+    """Physical parameters of the drive (SI units; meaning and rules: the plant_sim schema)."""
 
-    sample_period: float
-    internal_step: float
-    seed: int
-    amp_gain: float
-    saturation: float
-    current_time_constant: float
-    command_delay: float
-    motor_inertia: float
-    stiffness: float
-    damping: float
-    screw_inertia: float
-    lead: float
-    carriage_mass: float
-    coulomb_pos: float
-    coulomb_neg: float
-    breakaway_pos: float
-    breakaway_neg: float
-    viscous: float
-    stribeck_velocity: float
-    wheel_engaged: bool
-    wheel_coulomb: float
-    wheel_breakaway: float
-    wheel_viscous: float
-    tacho_gain: float
-    tacho_noise_std: float
-    tacho_offset: float
-    tacho_adc_bits: int
-    tacho_adc_range: float
-    encoder_resolution: float
+    sample_period: float = _parameter("sample_period")
+    internal_step: float = _parameter("internal_step")
+    seed: int = _parameter("seed")
+    amp_gain: float = _parameter("amplifier.gain")
+    saturation: float = _parameter("amplifier.saturation")
+    current_time_constant: float = _parameter("amplifier.current_loop_time_constant")
+    command_delay: float = _parameter("amplifier.command_delay")
+    motor_inertia: float = _parameter("motor.inertia")
+    stiffness: float = _parameter("coupling.stiffness")
+    damping: float = _parameter("coupling.damping")
+    screw_inertia: float = _parameter("screw.inertia")
+    lead: float = _parameter("screw.lead")
+    carriage_mass: float = _parameter("carriage.mass")
+    coulomb_pos: float = _parameter("friction.coulomb_pos")
+    coulomb_neg: float = _parameter("friction.coulomb_neg")
+    breakaway_pos: float = _parameter("friction.breakaway_pos")
+    breakaway_neg: float = _parameter("friction.breakaway_neg")
+    viscous: float = _parameter("friction.viscous")
+    stribeck_velocity: float = _parameter("friction.stribeck_velocity")
+    wheel_engaged: bool = _parameter("friction_wheel.engaged")
+    wheel_coulomb: float = _parameter("friction_wheel.coulomb")
+    wheel_breakaway: float = _parameter("friction_wheel.breakaway")
+    wheel_viscous: float = _parameter("friction_wheel.viscous")
+    tacho_gain: float = _parameter("tacho.gain")
+    tacho_noise_std: float = _parameter("tacho.noise_std")
+    tacho_offset: float = _parameter("tacho.offset")
+    tacho_adc_bits: int = _parameter("tacho.adc_bits")
+    tacho_adc_range: float = _parameter("tacho.adc_range")
+    encoder_resolution: float = _parameter("encoder.resolution")
 
     @classmethod
     def from_dict(cls, flat: dict) -> "PlantParams":
-        """Build from a flat ``{'friction.viscous': ...}`` dict and validate every rule."""
-        values = {}
-        for name, field in _FIELDS.items():
-            if name not in flat:
-                raise PlantParamError(name, "is missing")
-            values[field] = flat[name]
-        for name in _FIELDS:
-            value = flat[name]
-            if name in ("friction_wheel.engaged",):
-                if not isinstance(value, bool):
-                    raise PlantParamError(name, "must be a bool", value)
-                continue
-            if name in _INTEGERS:
-                low, high = _INTEGERS[name]
-                if isinstance(value, bool) or not isinstance(value, int) \
-                        or not low <= value <= high:
-                    raise PlantParamError(name, f"must be an integer in [{low}, {high}]", value)
-                continue
-            if not is_finite_number(value):
-                raise PlantParamError(name, "must be a finite number", value)
-            if name in _POSITIVE and value <= 0:
-                raise PlantParamError(name, "must be > 0", value)
-            if name in _NON_NEGATIVE and value < 0:
-                raise PlantParamError(name, "must be >= 0", value)
-            values[_FIELDS[name]] = float(value)
-        params = cls(**values)
-        params._check_relations(flat)
+        """Build from a flat ``{'friction.viscous': ...}`` dict: schema rules, then relations."""
+        values = SCHEMA.validate(flat, PlantParamError, PARAMETER_NAMES)
+        params = cls(**{field.name: values[field.metadata["parameter"]]
+                        for field in dataclasses.fields(cls)})
+        params.internal_step_divides_sample_period()
+        params.command_delay_in_whole_steps()
+        params.breakaway_at_least_coulomb()
         return params
 
-    def _check_relations(self, flat: dict) -> None:
+    def internal_step_divides_sample_period(self) -> None:
+        """Relation check: a sample is a whole number (>= 1) of internal steps."""
         steps = self.sample_period / self.internal_step
         if abs(steps - round(steps)) > 1e-9 * steps or round(steps) < 1:
             raise PlantParamError(
                 "internal_step", f"must divide sample_period = {self.sample_period} s into a "
-                "whole number of steps", flat["internal_step"])
+                "whole number of steps", self.internal_step)
+
+    def command_delay_in_whole_steps(self) -> None:
+        """Relation check: the command delay is whole internal steps, at most a few samples."""
         delay_steps = self.command_delay / self.internal_step
         if self.command_delay > MAX_DELAY_SAMPLES * self.sample_period * (1 + 1e-9) \
                 or abs(delay_steps - round(delay_steps)) > 1e-9 * max(delay_steps, 1.0):
             raise PlantParamError(
                 "amplifier.command_delay", f"must be a whole number of internal steps "
                 f"({self.internal_step} s) between 0 and {MAX_DELAY_SAMPLES} samples of "
-                f"{self.sample_period} s", flat["amplifier.command_delay"])
+                f"{self.sample_period} s", self.command_delay)
+
+    def breakaway_at_least_coulomb(self) -> None:
+        """Relation check: static friction below the Coulomb level is not physical."""
         for side in ("pos", "neg"):
             if getattr(self, f"breakaway_{side}") < getattr(self, f"coulomb_{side}"):
                 raise PlantParamError(
                     f"friction.breakaway_{side}", f"must be >= friction.coulomb_{side} = "
                     f"{getattr(self, f'coulomb_{side}')} N m (static friction below the Coulomb "
-                    "level is not physical)", flat[f"friction.breakaway_{side}"])
+                    "level is not physical)", getattr(self, f"breakaway_{side}"))
 
     def to_dict(self) -> dict:
         """Flat parameter dict, the inverse of :meth:`from_dict`."""
-        return {name: getattr(self, field) for name, field in _FIELDS.items()}
+        return {field.metadata["parameter"]: getattr(self, field.name)
+                for field in dataclasses.fields(self)}
 
     def replace(self, **changes) -> "PlantParams":
         """Copy with flat-named changes (``{'coupling.stiffness': 4.0}``), validated again."""
@@ -218,3 +168,7 @@ class PlantParams:
             "breakaway_neg": self.breakaway_neg + (self.wheel_breakaway if wheel else 0.0),
             "viscous": self.viscous + (self.wheel_viscous if wheel else 0.0),
         }
+
+
+PARAMETER_NAMES = tuple(field.metadata["parameter"] for field in dataclasses.fields(PlantParams))
+"""The plant_sim parameters the physics reads (the others are the node's)."""
