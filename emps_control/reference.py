@@ -283,7 +283,7 @@ def _motion_params(params: dict) -> dict:
     return out
 
 
-def _check_distance(p: dict, min_distance: float, when: str) -> None:
+def distance_reaches_peak_velocity(p: dict, min_distance: float, when: str) -> None:
     """Refuse a ``distance`` too short to reach ``peak_velocity`` (``when``: before what)."""
     if p["distance"] < min_distance:
         raise ReferenceParamError(
@@ -300,7 +300,7 @@ def _unidirectional(p: dict, ts: float) -> Profile:
     accel_time = sum(d for d, _ in velocity_transition(0.0, vp, am, jm))
     # Symmetric acceleration and deceleration each cover vp / 2 * accel_time.
     min_distance = vp * accel_time
-    _check_distance(p, min_distance, "")
+    distance_reaches_peak_velocity(p, min_distance, "")
     cruise = (p["distance"] - min_distance) / vp
     b = ProfileBuilder(ts)
     b.hold(p["dwell_before"]).mark("start").transition(vp, am, jm).mark("cruise_start")
@@ -335,7 +335,7 @@ def _reversal(p: dict, ts: float) -> Profile:
     # Forward travel before the reversal grows by vp per second of cruise.
     trial_profile = trial.build()
     min_distance = trial_profile.sample(trial_profile.events["reversal"]).position
-    _check_distance(p, min_distance, " before reversing")
+    distance_reaches_peak_velocity(p, min_distance, " before reversing")
     cruise = (p["distance"] - min_distance) / vp
     return _reversal_builder(p, ts, cruise).build("reversal")
 

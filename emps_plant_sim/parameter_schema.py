@@ -75,7 +75,7 @@ class Rule:
 
     def coerce(self, value):
         """Return the value as its type holds it (a double: a float, also from an int)."""
-        return float(value) if self.type == "double" else value
+        return float(value) if self.type == "double" and is_finite_number(value) else value
 
     def problem(self, value) -> str:
         """Return the rule ``value`` breaks ('' if none): type first, then each validator."""
@@ -113,6 +113,10 @@ class Rule:
             elif validator in ("lt<>", "lt_eq<>"):
                 high = min(high, args[0])
         return None if (low, high) == (-math.inf, math.inf) else (low, high)
+
+    def choices(self) -> tuple:
+        """Return the values ``one_of<>`` allows (empty if the rule has none)."""
+        return next((tuple(args[0]) for v, args in self.validation if v == "one_of<>"), ())
 
     def constraints(self) -> str:
         """Return the validators in words (``"must be > 0"``), for descriptors and docs."""

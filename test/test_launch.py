@@ -113,7 +113,7 @@ def test_config_holds_the_default_of_every_node_parameter(executable):
     """
     config = NODE_CONFIG[executable]
     defaults = load_params(CONFIG / f"{config}.yaml", executable)
-    assert set(defaults) == set(_node_module(executable).PARAMETERS)
+    assert set(defaults) == set(_node_module(executable).SCHEMA.rules)
 
 
 @pytest.mark.ros

@@ -60,9 +60,6 @@ their initial values, adaptation filter cleared).
 
 from __future__ import annotations
 
-import dataclasses
-import math
-
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.parameter import Parameter
@@ -70,19 +67,16 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool, Trigger
 from trajectory_msgs.msg import JointTrajectory
 
-from emps_control import compensation as comp
-from emps_control.config import load_plant_params
+from emps_control.config import load_plant_params, node_schema
 from emps_control.controller import ControllerOutput
-from emps_control.design import DesignError, DesignSettings, design
+from emps_control.design import DesignError, DesignParamError, DesignSettings, design
 from emps_control.friction_model import FrictionModelError, FrictionModelParams
 from emps_control.nodes.lifecycle import ManagedNode
 from emps_control.nodes.messages import kv as _kv
 from emps_control.nodes.messages import listened, plant_run
 from emps_control.nodes.parameters import (
-    AUTOACTIVATE,
     PARAMETER_ERRORS,
     NodeStartError,
-    Spec,
     declare_parameters,
     node_defaults,
 )
@@ -105,6 +99,7 @@ from emps_plant_sim.params import PlantParamError
 
 NODE_NAME = "controller"
 CONFIG = "controller"
+SCHEMA = node_schema(NODE_NAME)
 TRACE_QOS = reliable_qos(1000)   # controller_state: one status per sample, as LOOP_QOS
 SAFE_OUTPUT = ControllerOutput(0.0, 0.0, 0.0, 0.0, 0.0, "safe_stop")
 # Unpaired measurements / references kept: the oldest measurements are dropped, the references
@@ -112,79 +107,19 @@ SAFE_OUTPUT = ControllerOutput(0.0, 0.0, 0.0, 0.0, 0.0, "safe_stop")
 # future ones must not push them out).
 MAX_PENDING = 100
 
-def _lqr(what: str) -> Spec:
-    return Spec(f"LQR (Bryson) tolerance of the {what}", 0.0, 1.0e6)
-
-
-def _lqe(what: str) -> Spec:
-    return Spec(f"LQE noise standard deviation per sample: {what}", 0.0, 1.0e6)
-
-
-PARAMETERS = {
-    "sample_period": Spec("Controller sample period; must equal the plant's (s)", 1e-6, 1.0),
-    "design_delay": Spec("Computational delay the design models: the command computed at a "
-                         "sample acts this much later, at most one sample (s)", 0.0, 1.0),
-    "compensation": Spec("Friction compensation strategy; switches bumplessly at the next "
-                         "sample (-)", read_only=False,
-                         constraints="one of: " + ", ".join(comp.NAMES)),
-    "disturbance_bandwidth_scale": Spec(
-        "Multiplies the observer's disturbance-mode continuous-time pole; a change redesigns "
-        "the observer and keeps its state (-)", 0.01, 20.0, read_only=False),
-    "design_model_file": Spec("Plant parameter file of the design model; empty = "
-                              "config/plant.yaml (path)"),
-    "lqr.position_tolerance": _lqr("carriage position error (m)"),
-    "lqr.twist_tolerance": _lqr("coupling twist (rad)"),
-    "lqr.motor_velocity_tolerance": _lqr("motor velocity (rad/s)"),
-    "lqr.screw_velocity_tolerance": _lqr("screw velocity (rad/s)"),
-    "lqr.torque_tolerance": _lqr("motor torque (N m)"),
-    "lqr.control_tolerance": _lqr("servo voltage (V)"),
-    "lqe.motor_torque_noise": _lqe("current-loop torque ripple (N m)"),
-    "lqe.load_torque_noise": _lqe("unmodelled load torque (N m)"),
-    "lqe.disturbance_noise": _lqe("rate of change of the friction disturbance (N m/s)"),
-    "lqe.tacho_noise": _lqe("tacho ripple and noise (rad/s)"),
-    "lqe.encoder_noise": _lqe("encoder quantisation (m)"),
-    "friction_model.ms_pos_init": Spec("Initial break-away torque M_S+, >= 0, at most the "
-                                       "design model's motor torque; applies at the next "
-                                       "~/reset_friction_model (N m)", 0.0, 10.0,
-                                       read_only=False),
-    "friction_model.ms_neg_init": Spec("Initial break-away torque M_S-, <= 0, at least minus "
-                                       "the design model's motor torque; applies at the next "
-                                       "~/reset_friction_model (N m)", -10.0, 0.0,
-                                       read_only=False),
-    "friction_model.deadband_counts": Spec("|position error| of at most this many encoder "
-                                           "counts gives M_frs = 0 at standstill (counts)",
-                                           0, 1000, read_only=False),
-    "friction_model.adaptation_window": Spec("|reference velocity| below which adaptation may "
-                                             "run (m/s)", 0.0, 10.0, read_only=False),
-    "friction_model.adaptation_time_constant": Spec("Lag filter that averages x_ed during "
-                                                    "deceleration (s)", 0.0, 100.0),
-    "friction_model.enable": Spec("Friction model input enable; false zeroes M_frs (bool)",
-                                  read_only=False),
-    "friction_model.adapt": Spec("Friction model input adapt: adapt M_S+- (bool)",
-                                 read_only=False),
-    "limits.travel": Spec("A reference position beyond +- this is rejected (m)", 1e-3, 100.0,
-                          read_only=False),
-    "limits.measured_position": Spec("A measured carriage position beyond +- this is rejected "
-                                     "(m)", 1e-3, 100.0, read_only=False),
-    "limits.max_motor_velocity": Spec("A measured motor velocity beyond +- this is rejected "
-                                      "(rad/s)", 1.0, 1.0e5, read_only=False),
-    "limits.max_velocity": Spec("A reference velocity beyond +- this is rejected (m/s)",
-                                1e-3, 100.0, read_only=False),
-    "limits.max_acceleration": Spec("A reference acceleration beyond +- this is rejected "
-                                    "(m/s^2)", 1e-3, 1.0e4, read_only=False),
-    "limits.max_jerk": Spec("A reference whose jerk (a1 - a0) / Ts is beyond +- this is "
-                            "rejected (m/s^3)", 1e-3, 1.0e7, read_only=False),
-    "limits.max_prediction_samples": Spec(
-        "Consecutive samples without a valid measurement that are bridged by prediction-only "
-        "observer steps; after that the command is 0 V until a valid measurement returns "
-        "(samples)", 0, 100000, read_only=False),
-    "autoactivate": AUTOACTIVATE,
-    "resync.keep_adapted": Spec("Keep the adapted M_S+- when the plant resets or restarts "
-                                "(bool)", read_only=False),
-}
 BREAKAWAY = ("friction_model.ms_pos_init", "friction_model.ms_neg_init")
 # The node's own parameters (input checks, resync), not the controller design's.
-NODE_PARAMETERS = tuple(name for name in PARAMETERS if name.startswith(("limits.", "resync.")))
+NODE_PARAMETERS = tuple(name for name in SCHEMA.rules if name.startswith(("limits.", "resync.")))
+
+
+def breakaway_within_motor_torque(model) -> dict:
+    """Return the ranges of the initial break-away torques: the design model's (relation check).
+
+    A static friction the motor cannot overcome is no friction model.
+    """
+    torque = model.max_motor_torque
+    return {"friction_model.ms_pos_init": (0.0, torque),
+            "friction_model.ms_neg_init": (-torque, 0.0)}
 
 
 def _bool(value: bool) -> str:
@@ -204,7 +139,9 @@ class ControllerNode(ManagedNode):
         self.controller = None
         self.friction_model = None
         self._active = False
+        self._accepted = None     # what the on-set check built for the post-set to apply
         self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.add_post_set_parameters_callback(self._on_parameters_set)
         self.autoactivate()
 
     # -- lifecycle --------------------------------------------------------------------------
@@ -278,63 +215,33 @@ class ControllerNode(ManagedNode):
     def _declare_parameters(self):
         """Declare the parameters and return the design model.
 
-        The initial break-away torques are declared last: their range is the design model's
-        full motor torque (a static friction the motor cannot overcome is no friction model).
+        The initial break-away torques are declared last: their range follows from the design
+        model (:func:`breakaway_within_motor_torque`).
         """
-        defaults = node_defaults(CONFIG, NODE_NAME, PARAMETERS, NodeStartError)
+        defaults = node_defaults(CONFIG, SCHEMA, NodeStartError)
         self._names = [name for name in defaults
                        if name not in NODE_PARAMETERS and name != "autoactivate"]
-        fallback = Spec(f"see config/{CONFIG}.yaml")
-        declare_parameters(self, {k: v for k, v in defaults.items() if k not in BREAKAWAY},
-                           PARAMETERS, fallback)
+        declare_parameters(self, SCHEMA, {k: v for k, v in defaults.items()
+                                          if k not in BREAKAWAY}, DesignParamError)
         model_file = self.get_parameter("design_model_file").value or None
         try:
             model = load_plant_params([model_file] if model_file else [])
         except (PlantParamError, ValueError, OSError) as exc:
             raise NodeStartError(str(exc)) from None
-        torque = model.max_motor_torque
-        specs = {"friction_model.ms_pos_init": dataclasses.replace(
-                     PARAMETERS["friction_model.ms_pos_init"], high=torque),
-                 "friction_model.ms_neg_init": dataclasses.replace(
-                     PARAMETERS["friction_model.ms_neg_init"], low=-torque)}
-        declare_parameters(self, {k: defaults[k] for k in BREAKAWAY}, specs, fallback)
+        declare_parameters(self, SCHEMA, {k: defaults[k] for k in BREAKAWAY}, DesignParamError,
+                           breakaway_within_motor_torque(model))
         self._limits = {name: self.get_parameter(name).value for name in NODE_PARAMETERS}
         return model
 
-    def _check_limit(self, name: str, value) -> str:
-        """Why ``value`` is bad for the node parameter ``name`` ('' if fine)."""
-        default = self._limits[name]     # of the type it was declared with
-        if isinstance(default, bool):
-            return "" if isinstance(value, bool) else f"{name} = {value!r}: must be a bool"
-        if isinstance(value, bool) or not isinstance(value, type(default)):
-            return f"{name} = {value!r}: must be {type(default).__name__}"
-        if not math.isfinite(value):
-            return f"{name} = {value!r}: must be finite"
-        spec = PARAMETERS[name]
-        if not spec.low <= value <= spec.high:
-            return f"{name} = {value!r}: must be in [{spec.low:g}, {spec.high:g}]"
-        return ""
-
     def _on_set_parameters(self, parameters) -> SetParametersResult:
-        """Validate all changes with the core, then apply them together (or none)."""
-        limits = dict(self._limits)
-        for p in parameters:
-            if p.name in limits:
-                reason = self._check_limit(p.name, p.value)
-                if reason:
-                    return SetParametersResult(successful=False, reason=reason)
-                limits[p.name] = p.value
+        """On-set: check the relations of all changes together (the schema has checked each)."""
         ours = [p for p in parameters if p.name in self._flat]    # not use_sim_time etc.
         flat = dict(self._flat)
         flat.update({p.name: p.value for p in ours})
         changed = {p.name for p in ours}
         new_design = new_fm = None
         try:
-            if "compensation" in changed:
-                comp.create(flat["compensation"])
             if "disturbance_bandwidth_scale" in changed:
-                if not math.isfinite(flat["disturbance_bandwidth_scale"]):
-                    raise DesignError("disturbance_bandwidth_scale must be finite")
                 new_design = design(self.model, DesignSettings.from_dict(flat))
             if any(name.startswith("friction_model.") for name in changed):
                 new_fm = FrictionModelParams.from_dict(flat)
@@ -342,11 +249,19 @@ class ControllerNode(ManagedNode):
             return SetParametersResult(successful=False, reason=str(exc))
         except Exception as exc:  # a numerical failure of the redesign must not kill the node
             return SetParametersResult(successful=False, reason=f"{type(exc).__name__}: {exc}")
+        limits = dict(self._limits)
+        limits.update({p.name: p.value for p in parameters if p.name in limits})
+        self._accepted = (flat, limits, changed, new_design, new_fm)
+        return SetParametersResult(successful=True)
+
+    def _on_parameters_set(self, parameters) -> None:
+        """Post-set: apply what the on-set check accepted, all together."""
+        flat, limits, changed, new_design, new_fm = self._accepted
+        self._accepted = None
         self._flat = flat
         self._limits = limits
         if self.controller is None:      # unconfigured: configure designs with these values
-            return SetParametersResult(successful=True)
-        fm = self.friction_model
+            return
         if "compensation" in changed:
             self.controller.set_compensation(flat["compensation"])
         if new_design is not None:
@@ -356,9 +271,9 @@ class ControllerNode(ManagedNode):
                 f"{flat['disturbance_bandwidth_scale']:g}, disturbance mode "
                 f"{new_design.disturbance_bandwidth_hz():.3g} Hz")
         if new_fm is not None:
+            fm = self.friction_model
             fm.params = new_fm
             fm.enable, fm.adapt = new_fm.enable, new_fm.adapt
-        return SetParametersResult(successful=True)
 
     # -- loop -------------------------------------------------------------------------------
 

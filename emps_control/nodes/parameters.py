@@ -1,49 +1,73 @@
-"""How a node declares its parameters: defaults from config/*.yaml, descriptors, start errors."""
+"""How a node declares its parameters: values from config/*.yaml, rules from its schema.
+
+The schema (emps_control.config.node_schema) gives each parameter's descriptor (description,
+read_only, range, the validators in words as additional_constraints) and is checked again in
+an on-set callback, so a value the descriptor's range cannot refuse (a strict bound, a string
+of the wrong choice) is refused with the message the offline tools give for it. The node
+applies accepted changes in a post-set callback, as rclpy's parameter demos do.
+"""
 
 from __future__ import annotations
 
-import dataclasses
+import math
 
 import yaml
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    IntegerRange,
+    ParameterDescriptor,
+    SetParametersResult,
+)
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.parameter import Parameter
 
 from emps_control.config import load_config
+from emps_plant_sim.checks import ParameterError
+from emps_plant_sim.parameter_schema import Rule, Schema
 
 PARAMETER_ERRORS = (InvalidParameterTypeException, InvalidParameterValueException)
+_INT64 = 2**63 - 1
 
 
 class NodeStartError(RuntimeError):
     """The node cannot start with these parameters; the message is meant for the user."""
 
 
-@dataclasses.dataclass(frozen=True)
-class Spec:
-    """How one parameter is declared: meaning with unit, range, whether it needs a restart."""
+def node_defaults(config: str, schema: Schema, error: type[Exception]) -> dict:
+    """Return the values of ``schema``'s node from ``config/<config>.yaml``; ``error`` if unusable.
 
-    description: str
-    low: float | None = None
-    high: float | None = None
-    read_only: bool = True
-    constraints: str = ""
-
-
-def node_defaults(config: str, node_name: str, specs: dict, error: type[Exception]) -> dict:
-    """Return the defaults of ``node_name`` from ``config/<config>.yaml``; ``error`` if unusable.
-
-    The parameter files are the defaults' one source of truth: a missing or broken file, or a
-    stale one (an older install) that lacks a parameter the node declares, is a clear error at
-    start, not a traceback or a node with parameters missing.
+    The parameter files hold the values, the schema the parameters: a missing or broken file,
+    or one that lacks a parameter of the schema or has one the schema does not know (an older
+    install, a typo) is a clear error at start, not a traceback or a node with parameters
+    missing.
     """
     try:
-        defaults = load_config(config, node_name)
+        defaults = load_config(config, schema.node)
     except (OSError, ValueError, yaml.YAMLError) as exc:
         raise error(f"cannot read config/{config}.yaml: {exc}") from None
-    missing = sorted(set(specs) - set(defaults))
+    missing = [name for name in schema.rules if name not in defaults]
     if missing:
-        raise error(f"config/{config}.yaml has no {', '.join(missing)} for node {node_name}")
+        raise error(f"config/{config}.yaml has no {', '.join(missing)} for node {schema.node}")
+    unknown = sorted(set(defaults) - set(schema.rules))
+    if unknown:
+        raise error(f"config/{config}.yaml: {', '.join(unknown)} is no parameter of node "
+                    f"{schema.node}")
     return defaults
+
+
+def descriptor(rule: Rule, interval: tuple | None = None) -> ParameterDescriptor:
+    """Return the descriptor of ``rule``: the schema's range, or ``interval`` if given."""
+    result = ParameterDescriptor(description=rule.description, read_only=rule.read_only,
+                                 additional_constraints=rule.constraints())
+    low, high = interval or rule.interval() or (None, None)
+    if rule.type == "int" and low is not None:
+        result.integer_range = [IntegerRange(
+            from_value=int(max(low, -_INT64)) if math.isfinite(low) else -_INT64,
+            to_value=int(min(high, _INT64)) if math.isfinite(high) else _INT64, step=0)]
+    elif rule.type == "double" and low is not None:
+        result.floating_point_range = [FloatingPointRange(
+            from_value=float(low), to_value=float(high), step=0.0)]
+    return result
 
 
 def _as_double(parameter: Parameter) -> Parameter:
@@ -53,48 +77,46 @@ def _as_double(parameter: Parameter) -> Parameter:
     return parameter
 
 
-def declare_parameters(node, defaults: dict, specs: dict, fallback: Spec) -> None:
-    """Declare each ``name: default`` with the descriptor of its spec (``fallback`` if none).
+def declare_parameters(node, schema: Schema, values: dict, error: type[ParameterError],
+                       intervals: dict | None = None) -> None:
+    """Declare each ``name: value`` with the descriptor of its schema rule.
 
-    The range follows the default's type (integer or floating point; none for bools); an
-    integer default of a floating-point range is declared as a float, so that a YAML ``1``
-    does not make the parameter an integer. An integer given for a floating-point parameter,
-    as people type it (``-p x:=1``, ``x: 1`` in a ``--params-file``, ``ros2 param set N x 1``),
-    is taken as that double, then range-checked like any other value.
+    ``intervals`` narrows the range of some parameters (a relation to others, say what the
+    drive can do). An integer given for a double parameter, as people type it (``-p x:=1``,
+    ``x: 1`` in a ``--params-file``, ``ros2 param set N x 1``), is taken as that double, then
+    range-checked like any other value. The on-set check registered here refuses a value
+    that breaks the schema with the message ``error`` gives offline: a start value
+    (declare_parameter raises InvalidParameterValueException with it) as a later one.
     """
-    # One pre-set callback per node: rclpy hands each registered one the original list and
-    # concatenates their results, so a second callback would add the unconverted value again.
-    doubles = getattr(node, "_emps_double_parameters", None)
-    first_call = doubles is None
-    if first_call:
-        doubles = node._emps_double_parameters = set()
+    # One pre-set and one on-set callback per node: rclpy hands each registered pre-set one the
+    # original list and concatenates their results, so a second would add the value again.
+    rules = getattr(node, "_emps_rules", None)
+    if rules is None:
+        rules = node._emps_rules = {}
+        node.add_pre_set_parameters_callback(lambda parameters: [
+            _as_double(p) if p.name in rules and rules[p.name].type == "double" else p
+            for p in parameters])
+        node.add_on_set_parameters_callback(
+            lambda parameters: _check(rules, error, parameters))
     # rclpy keeps the command line's and the files' values in _parameter_overrides and has no
     # public way to retype one before declare_parameter rejects it as the wrong type.
     overrides = getattr(node, "_parameter_overrides", {})
-    for name, default in defaults.items():
-        spec = specs.get(name, fallback)
-        if isinstance(spec.low, float) and isinstance(default, int) \
-                and not isinstance(default, bool):
-            default = float(default)
-        if isinstance(default, float):
-            doubles.add(name)
+    for name, value in values.items():
+        rule = schema.rules[name]
+        rules[name] = rule
+        value = rule.coerce(value)
+        if rule.type == "double":
             if name in overrides:
                 overrides[name] = _as_double(overrides[name])
-        descriptor = ParameterDescriptor(description=spec.description,
-                                         read_only=spec.read_only,
-                                         additional_constraints=spec.constraints)
-        if spec.low is not None and not isinstance(default, bool):
-            if isinstance(default, int):
-                descriptor.integer_range = [IntegerRange(from_value=int(spec.low),
-                                                         to_value=int(spec.high), step=0)]
-            elif isinstance(default, float):
-                descriptor.floating_point_range = [FloatingPointRange(
-                    from_value=float(spec.low), to_value=float(spec.high), step=0.0)]
-        node.declare_parameter(name, default, descriptor)
-    if first_call:
-        node.add_pre_set_parameters_callback(
-            lambda parameters: [_as_double(p) if p.name in doubles else p for p in parameters])
+        node.declare_parameter(name, value, descriptor(rule, (intervals or {}).get(name)))
 
 
-AUTOACTIVATE = Spec("Configure and activate at start, so that `ros2 run` and the launch file "
-                    "give a working node; false: wait for `ros2 lifecycle set` (bool)")
+def _check(rules: dict, error: type[ParameterError], parameters) -> SetParametersResult:
+    """On-set: refuse the whole change if any value breaks its schema rule."""
+    for parameter in parameters:
+        rule = rules.get(parameter.name)
+        reason = rule and rule.problem(parameter.value)
+        if reason:
+            return SetParametersResult(successful=False,
+                                       reason=str(error(parameter.name, reason, parameter.value)))
+    return SetParametersResult(successful=True)

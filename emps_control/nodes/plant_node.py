@@ -106,7 +106,6 @@ answers.
 
 from __future__ import annotations
 
-import dataclasses
 import faulthandler
 import math
 import time
@@ -114,21 +113,19 @@ import uuid
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
+from emps_control.config import node_schema
 from emps_control.nodes.lifecycle import ManagedNode
 from emps_control.nodes.messages import kv as _kv
 from emps_control.nodes.messages import listened, readers_key
 from emps_control.nodes.parameters import (
-    AUTOACTIVATE,
     PARAMETER_ERRORS,
     NodeStartError,
-    Spec,
     declare_parameters,
     node_defaults,
 )
@@ -142,13 +139,13 @@ from emps_control.nodes.qos import (
     reliable_qos,
 )
 from emps_control.nodes.stamps import ns_of, stamp_of
-from emps_plant_sim.checks import is_finite_number
 from emps_plant_sim.params import PARAMETER_NAMES, PlantParamError, PlantParams
 from emps_plant_sim.simulator import PlantSimulator
 
 NODE_NAME = "plant_sim"
 CONFIG = "plant"
-TIMING_MODES = ("lockstep", "realtime")
+SCHEMA = node_schema(NODE_NAME)
+TIMING_MODES = SCHEMA.rules["timing_mode"].choices()
 TRACE_QOS = reliable_qos(1000)   # ground_truth
 CLOCK_QOS = reliable_qos(1000)   # /clock: reliable, so a recorder can get every tick
 STATE_PERIOD = 0.5      # s wall time between plant_state messages
@@ -158,88 +155,19 @@ ACK_SLICE = 0.05        # s wall time of one wait for the readers' acknowledgeme
 STEP_TIME_TOLERANCE = 1e-12  # s, as scenario.load_force_of: the step lands on its sample
 LATENCY_BIN = 1e-5      # s, resolution of the command latency histogram in plant_state ...
 LATENCY_BINS = 1000     # ... up to 10 ms; longer latencies share the last bin
-# In lockstep the plant steps on through lost samples within one command callback: at 1.0 it
-# would never return to the executor, and near it the runs of lost samples get long.
-MAX_DROP_FRACTION = 0.9
 LOAD_FORCE_FACTOR = 4.0  # |step_force| <= this x (max motor torque / i): "a few times over"
 SENT_KEPT = 256         # samples whose publication time is kept for the latency of late commands
 NAN = float("nan")
 
 
-_BIG = 1.0e6
-PARAMETERS = {
-    "sample_period": Spec("Sample period of the plant, its sensors and /clock (s); must equal "
-                          "the controller's", 1e-6, 1.0),
-    "internal_step": Spec("Exact-discretisation step inside a sample (s); must divide "
-                          "sample_period", 1e-9, 1.0),
-    "seed": Spec("Seed of the tacho noise generator (-)", 0, 2**31 - 1),
-    "amplifier.gain": Spec("Motor torque per servo voltage (N m/V)", 0.0, _BIG),
-    "amplifier.saturation": Spec("Servo amplifier input range, +- (V)", 0.0, _BIG),
-    "amplifier.current_loop_time_constant": Spec("First-order lag of the current loop (s)",
-                                                 0.0, _BIG),
-    "amplifier.command_delay": Spec("Delay from a sample instant until the command computed "
-                                    "from it acts: whole internal steps, up to 4 samples (s)",
-                                    0.0, 1.0),
-    "motor.inertia": Spec("Motor rotor inertia with tachometer (kg m^2)", 0.0, _BIG),
-    "coupling.stiffness": Spec("Torsional stiffness of the motor-screw coupling (N m/rad)",
-                               0.0, _BIG),
-    "coupling.damping": Spec("Damping of the coupling (N m s/rad)", 0.0, _BIG),
-    "screw.inertia": Spec("Ball screw inertia (kg m^2)", 0.0, _BIG),
-    "screw.lead": Spec("Ball screw lead (m/rev)", 0.0, _BIG),
-    "carriage.mass": Spec("Carriage mass with load (kg)", 0.0, _BIG),
-    "friction.coulomb_pos": Spec("Coulomb friction for positive velocity, magnitude (N m)",
-                                 0.0, _BIG),
-    "friction.coulomb_neg": Spec("Coulomb friction for negative velocity, magnitude (N m)",
-                                 0.0, _BIG),
-    "friction.breakaway_pos": Spec("Break-away torque in positive direction, >= coulomb_pos "
-                                   "(N m)", 0.0, _BIG),
-    "friction.breakaway_neg": Spec("Break-away torque in negative direction, magnitude, >= "
-                                   "coulomb_neg (N m)", 0.0, _BIG),
-    "friction.viscous": Spec("Viscous friction coefficient (N m s/rad)", 0.0, _BIG),
-    "friction.stribeck_velocity": Spec("Stribeck decay velocity, 0 disables (rad/s)", 0.0, _BIG),
-    "friction_wheel.engaged": Spec("Whether the friction wheel adds its friction (bool)"),
-    "friction_wheel.coulomb": Spec("Coulomb friction the wheel adds (N m)", 0.0, _BIG),
-    "friction_wheel.breakaway": Spec("Break-away torque the wheel adds (N m)", 0.0, _BIG),
-    "friction_wheel.viscous": Spec("Viscous friction the wheel adds (N m s/rad)", 0.0, _BIG),
-    "tacho.gain": Spec("Tachometer gain (V s/rad)", 0.0, _BIG),
-    "tacho.noise_std": Spec("White noise of the tacho voltage, standard deviation (V)", 0.0,
-                            _BIG),
-    "tacho.offset": Spec("Constant tacho offset (V)", -_BIG, _BIG),
-    "tacho.adc_bits": Spec("Bits of the tacho voltage converter, 0 = not quantised (-)", 0, 32),
-    "tacho.adc_range": Spec("Input range +- of the tacho converter (V)", 0.0, _BIG),
-    "encoder.resolution": Spec("Encoder resolution at the carriage (m/count)", 0.0, _BIG),
-}
-PARAMETERS.update({
-    "timing_mode": Spec("lockstep: step when the command of the published sample arrives; "
-                        "realtime: step on a wall-clock timer at the sample period (-)",
-                        constraints="one of: " + ", ".join(TIMING_MODES)),
-    "lockstep_timeout": Spec("Wall time to wait for a command in lockstep; then the last "
-                             "command is held and a miss counted (s)", 1e-3, 3600.0,
-                             read_only=False),
-    "command_timeout": Spec("Time without a valid command after which the watchdog commands "
-                            "u_servo = 0 V (zero motor torque) until a command answers the "
-                            "current sample: wall time in realtime, sim time of missed "
-                            "samples in lockstep (s)", 1e-4, 3600.0,
-                            read_only=False),
-    "fault.drop_measurement_fraction": Spec(
-        "Fault injection: fraction of samples whose measurement is not published (seeded; "
-        "the plant steps on with the held command, in lockstep without waiting) (-)",
-        0.0, MAX_DROP_FRACTION, read_only=False),
-    "stall_timeout": Spec("Realtime: a main loop that has not passed for this long (blocked "
-                          "in the middleware, say) ends the process with its stacks logged "
-                          "and exit code 1; 0 disables (s of wall time)", 0.0, 60.0),
-    "fault.seed": Spec("Seed of the lost-measurement pattern, as scenario.measurement_drops "
-                       "(-)", 0, 2**31 - 1),
-    "autostart": Spec("Start stepping once the loop is closed (a controller is connected); "
-                      "false: wait for ~/start (bool)"),
-    "autoactivate": AUTOACTIVATE,
-    "publish_clock": Spec("Publish the sim time on /clock (bool); remap /clock per drive"),
-    "disturbance.step_force": Spec("Load force F_l from step_time on; > 0 pushes the carriage "
-                                   "towards negative x; at most LOAD_FORCE_FACTOR times what the "
-                                   "full motor torque holds (N)", -_BIG, _BIG, read_only=False),
-    "disturbance.step_time": Spec("Sim time at which the load force steps to step_force (s)",
-                                  0.0, _BIG, read_only=False),
-})
+def step_force_within_drive(params: PlantParams) -> dict:
+    """Return the range of ``disturbance.step_force``: the drive's (a relation check).
+
+    Up to LOAD_FORCE_FACTOR times what the full motor torque holds: the saturation tests need
+    more than the motor can hold, a million newtons only throw the carriage off the screw.
+    """
+    force = LOAD_FORCE_FACTOR * params.max_load_force
+    return {"disturbance.step_force": (-force, force)}
 
 
 class LatencyHistogram:
@@ -326,11 +254,6 @@ class PlantSimNode(ManagedNode):
         if abs(self.period_ns * 1e-9 - self.params.sample_period) > 1e-15:
             raise NodeStartError(f"sample_period {self.params.sample_period!r} s is not a "
                                  "whole number of nanoseconds (stamps would drift)")
-        for name in ("disturbance.step_force", "disturbance.step_time", "lockstep_timeout",
-                     "command_timeout", "fault.drop_measurement_fraction"):
-            reason = self._check(name, get(name).value)
-            if reason:
-                raise NodeStartError(reason)
         self.step_force = float(get("disturbance.step_force").value)
         self.step_time = float(get("disturbance.step_time").value)
         self.command_timeout = float(get("command_timeout").value)
@@ -345,7 +268,7 @@ class PlantSimNode(ManagedNode):
         self._ticker = None
         self._autostart_timer = None
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.add_post_set_parameters_callback(self._on_parameters_set)
         self.autoactivate()
 
     # -- lifecycle --------------------------------------------------------------------------
@@ -408,51 +331,22 @@ class PlantSimNode(ManagedNode):
     # -- parameters -------------------------------------------------------------------------
 
     def _declare_parameters(self) -> PlantParams:
-        """Declare the drive's parameters, then the node's, whose ranges follow from the drive.
-
-        ``disturbance.step_force``: up to ``LOAD_FORCE_FACTOR`` times the load force the full
-        motor torque holds (the saturation tests need more than the motor can hold, a million
-        newtons only throw the carriage off the screw).
-        """
-        defaults = node_defaults(CONFIG, NODE_NAME, PARAMETERS, NodeStartError)
-        fallback = Spec(f"see config/{CONFIG}.yaml")
-        declare_parameters(self, {name: defaults[name] for name in PARAMETER_NAMES},
-                           PARAMETERS, fallback)
+        """Declare the drive's parameters, then the node's, whose ranges follow from the drive."""
+        defaults = node_defaults(CONFIG, SCHEMA, NodeStartError)
+        declare_parameters(self, SCHEMA, {name: defaults[name] for name in PARAMETER_NAMES},
+                           PlantParamError)
         try:
             params = PlantParams.from_dict({name: self.get_parameter(name).value
                                             for name in PARAMETER_NAMES})
         except PlantParamError as exc:
             raise NodeStartError(str(exc)) from None
-        force = LOAD_FORCE_FACTOR * params.max_load_force
-        specs = {**PARAMETERS, "disturbance.step_force": dataclasses.replace(
-            PARAMETERS["disturbance.step_force"], low=-force, high=force)}
-        declare_parameters(self, {name: value for name, value in defaults.items()
-                                  if name not in PARAMETER_NAMES}, specs, fallback)
+        declare_parameters(self, SCHEMA, {name: value for name, value in defaults.items()
+                                          if name not in PARAMETER_NAMES}, PlantParamError,
+                           step_force_within_drive(params))
         return params
 
-    @staticmethod
-    def _check(name: str, value) -> str:
-        """Return why ``value`` is bad for the run-time parameter ``name`` ('' if it is fine)."""
-        if name in ("disturbance.step_force", "disturbance.step_time", "lockstep_timeout",
-                    "command_timeout", "fault.drop_measurement_fraction"):
-            if not is_finite_number(value):
-                return f"{name} = {value!r}: must be a finite number"
-            if name == "command_timeout" and value <= 0:
-                return f"{name} = {value!r}: must be > 0 (s of wall time)"
-            if name == "fault.drop_measurement_fraction" \
-                    and not 0.0 <= value <= MAX_DROP_FRACTION:
-                return f"{name} = {value!r}: must be in [0, {MAX_DROP_FRACTION:g}]"
-            if name == "disturbance.step_time" and value < 0:
-                return f"{name} = {value!r}: must be >= 0 (s of sim time)"
-            if name == "lockstep_timeout" and value <= 0:
-                return f"{name} = {value!r}: must be > 0 (s of wall time)"
-        return ""
-
-    def _on_set_parameters(self, parameters) -> SetParametersResult:
-        for parameter in parameters:
-            reason = self._check(parameter.name, parameter.value)
-            if reason:
-                return SetParametersResult(successful=False, reason=reason)
+    def _on_parameters_set(self, parameters) -> None:
+        """Post-set: apply the run-time parameters the schema (on-set) has accepted."""
         for parameter in parameters:
             if parameter.name == "disturbance.step_force":
                 self.step_force = float(parameter.value)
@@ -464,7 +358,6 @@ class PlantSimNode(ManagedNode):
                 self.command_timeout = float(parameter.value)
             elif parameter.name == "fault.drop_measurement_fraction":
                 self.drop_fraction = float(parameter.value)
-        return SetParametersResult(successful=True)
 
     # -- loop -------------------------------------------------------------------------------
 

@@ -65,7 +65,8 @@ from emps_control.bag import (
     default_bag_path,
     message_definition,
 )
-from emps_control.nodes.parameters import PARAMETER_ERRORS, Spec, declare_parameters, node_defaults
+from emps_control.config import node_schema
+from emps_control.nodes.parameters import PARAMETER_ERRORS, declare_parameters, node_defaults
 from emps_control.nodes.process import (
     declare_executor_parameter,
     quiet_on_shutdown,
@@ -73,32 +74,11 @@ from emps_control.nodes.process import (
     spin_until_shutdown,
 )
 from emps_control.nodes.qos import SERVICE_QOS
+from emps_plant_sim.checks import ParameterError
 
 NODE_NAME = "recorder"
 CONFIG = "recorder"
-PARAMETERS = {
-    "topics": Spec("Topics to record. Relative names resolve in the node's namespace and "
-                   "remaps apply; each type is discovered from the topic's publishers."),
-    "output_dir": Spec("Bag directory to create; must not exist. Empty: "
-                       "bags/<YYYY_MM_DD-HH_MM_SS> in the working directory."),
-    "discovery_timeout": Spec("Seconds to wait for the publishers of all topics before warning "
-                              "about the missing ones; a topic whose publisher appears later "
-                              "is still recorded.", 0.0, 3600.0),
-    "queue_depth": Spec("Keep-last depth of a best-effort subscription (reliable ones keep "
-                        "all).", 1, 100000),
-    "drain_quiet": Spec("On stop: a topic with no new message for this long (s) has delivered "
-                        "all its publishers sent.", 0.01, 60.0),
-    "drain_timeout": Spec("On stop: give up waiting for the topics after this long (s) and "
-                          "report the ones not drained.", 0.0, 600.0),
-    "chunk_size": Spec("MCAP chunk size in bytes; a chunk goes to disk when full, so a crash "
-                       "loses at most the chunk in progress.", 1024, 64 * 1024 * 1024),
-    "flush_period": Spec("Also close the chunk in progress at least this often (s, steady "
-                         "time), so a crash loses at most this much; 0 disables.", 0.0, 3600.0),
-    "progress_period": Spec("Log the message counts this often (s, steady time); 0 disables.",
-                            0.0, 3600.0),
-    "exit_on_stop": Spec("Exit (code 0) shortly after ~/stop has finalised the bag.",
-                         read_only=False),
-}
+SCHEMA = node_schema(NODE_NAME)
 DISCOVERY_PERIOD = 0.1
 STOP_EXIT_DELAY = 0.5
 # s: the take thread sleeps this long when all queues were empty. Polled, not a wait set: an
@@ -111,6 +91,12 @@ GAPS_KEPT = 20      # per topic: the first gaps are listed in the report, all ar
 
 class RecorderError(RuntimeError):
     """The recorder cannot start or continue; the message is meant for the user."""
+
+
+class RecorderParamError(ParameterError):
+    """A recorder parameter breaks a rule of its schema."""
+
+    owner = "recorder"
 
 
 def _message_class(type_name: str):
@@ -371,8 +357,8 @@ class RecorderNode(Node):
         self._discover()
 
     def _declare_parameters(self) -> None:
-        defaults = node_defaults(CONFIG, NODE_NAME, PARAMETERS, RecorderError)
-        declare_parameters(self, defaults, PARAMETERS, Spec(f"see config/{CONFIG}.yaml"))
+        defaults = node_defaults(CONFIG, SCHEMA, RecorderError)
+        declare_parameters(self, SCHEMA, defaults, RecorderParamError)
 
     # -- discovery ------------------------------------------------------------------------
 

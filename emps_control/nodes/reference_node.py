@@ -37,8 +37,6 @@ next start. ``sample_period`` is read-only.
 
 from __future__ import annotations
 
-import dataclasses
-import functools
 import math
 
 from builtin_interfaces.msg import Duration
@@ -49,13 +47,12 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from emps_control.config import load_plant_params
+from emps_control.config import load_plant_params, node_schema
 from emps_control.nodes.messages import kv as _kv
 from emps_control.nodes.messages import plant_run
 from emps_control.nodes.parameters import (
     PARAMETER_ERRORS,
     NodeStartError,
-    Spec,
     declare_parameters,
     node_defaults,
 )
@@ -70,7 +67,6 @@ from emps_control.nodes.reference_schedule import (
 from emps_control.nodes.stamps import ns_of, stamp_of
 from emps_control.nodes.supervisor import REJECT, REPEAT, RESET, measurement_problem
 from emps_control.reference import (
-    PROFILE_NAMES,
     ReferenceParamError,
     ReferenceSample,
     build_profile,
@@ -81,25 +77,7 @@ NODE_NAME = "reference_generator"
 CONFIG = "reference"
 
 
-# Unlike the other nodes' parameters, the profile's may change at run time by default.
-_spec = functools.partial(Spec, read_only=False)
-PARAMETERS = {
-    "profile": _spec("Reference profile (-)", constraints="one of: " + ", ".join(PROFILE_NAMES)),
-    "distance": _spec("Travel; for reversal the forward travel up to the velocity sign change "
-                      "(m)", 0.0, 10.0),
-    "peak_velocity": _spec("Cruise speed of the carriage (m/s)", 0.0, 10.0),
-    "peak_acceleration": _spec("Acceleration plateau, at most what the drive of "
-                               "config/plant.yaml reaches (m/s^2)", 0.0, 1000.0),
-    "jerk": _spec("Jerk bound (m/s^3)", 0.0, 1.0e6),
-    "dwell_before": _spec("Rest before the motion (s)", 0.0, 3600.0),
-    "dwell_after": _spec("Rest after the motion (s)", 0.0, 3600.0),
-    "sample_period": _spec("Control period: the reference's second point is this much later, "
-                           "and the sample index is stamp / sample_period (s)", 1e-6, 1.0,
-                           read_only=True),
-    "standstill_duration": _spec("Length of the standstill profile (s)", 0.0, 3600.0),
-    "autostart": _spec("Start the profile at the first measurement (and again after a plant "
-                       "reset) (bool)"),
-}
+SCHEMA = node_schema(NODE_NAME)
 
 
 def _point(sample: ReferenceSample, offset: float, after_ns: int) -> JointTrajectoryPoint:
@@ -107,6 +85,15 @@ def _point(sample: ReferenceSample, offset: float, after_ns: int) -> JointTrajec
     return JointTrajectoryPoint(
         positions=[position], velocities=[sample.velocity], accelerations=[sample.acceleration],
         time_from_start=Duration(sec=after_ns // 1_000_000_000, nanosec=after_ns % 1_000_000_000))
+
+
+def acceleration_within_drive(drive) -> dict:
+    """Return the range of ``peak_acceleration``: what the drive reaches (a relation check).
+
+    :attr:`PlantParams.max_acceleration`: full motor torque less the larger break-away
+    torque, over the inertia at the motor.
+    """
+    return {"peak_acceleration": (0.0, drive.max_acceleration)}
 
 
 class ReferenceNode(Node):
@@ -137,7 +124,9 @@ class ReferenceNode(Node):
         self.create_subscription(DiagnosticArray, "plant_state", self._on_plant_state, STATE_QOS)
         self.create_service(Trigger, "~/start", self._on_start,
                             qos_profile=SERVICE_QOS)
+        self._accepted = None     # what the on-set check built for the post-set to apply
         self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.add_post_set_parameters_callback(self._on_parameters_set)
         self._publish_state(None)
         self.get_logger().info(
             f"ready: {profile!r}, "
@@ -146,22 +135,18 @@ class ReferenceNode(Node):
     # -- parameters -------------------------------------------------------------------------
 
     def _declare_parameters(self) -> None:
-        """Declare the parameters; ``peak_acceleration`` up to what the drive can reach.
-
-        The drive is config/plant.yaml's (:attr:`PlantParams.max_acceleration`): full motor
-        torque less the larger break-away torque, over the inertia at the motor.
-        """
-        defaults = node_defaults(CONFIG, NODE_NAME, PARAMETERS, NodeStartError)
+        """Declare the parameters; ``peak_acceleration`` up to what the drive can reach."""
+        defaults = node_defaults(CONFIG, SCHEMA, NodeStartError)
         self._names = [name for name in defaults if name != "autostart"]
         try:
-            reachable = load_plant_params().max_acceleration
+            drive = load_plant_params()
         except (PlantParamError, ValueError, OSError) as exc:
             raise NodeStartError(f"the drive's parameters: {exc}") from None
-        specs = {**PARAMETERS, "peak_acceleration": dataclasses.replace(
-            PARAMETERS["peak_acceleration"], high=reachable)}
-        declare_parameters(self, defaults, specs, _spec(f"see config/{CONFIG}.yaml"))
+        declare_parameters(self, SCHEMA, defaults, ReferenceParamError,
+                           acceleration_within_drive(drive))
 
     def _on_set_parameters(self, parameters) -> SetParametersResult:
+        """On-set: the changed profile must build (the schema has checked each value)."""
         flat = dict(self._flat)
         autostart = self.schedule.autostart
         for parameter in parameters:
@@ -173,6 +158,13 @@ class ReferenceNode(Node):
             profile = build_profile(None, flat)
         except ReferenceParamError as exc:
             return SetParametersResult(successful=False, reason=str(exc))
+        self._accepted = (flat, autostart, profile)
+        return SetParametersResult(successful=True)
+
+    def _on_parameters_set(self, parameters) -> None:
+        """Post-set: apply the accepted profile (now if at rest, else at the next start)."""
+        flat, autostart, profile = self._accepted
+        self._accepted = None
         self.schedule.autostart = autostart
         if flat != self._flat:
             self._flat = flat
@@ -180,7 +172,6 @@ class ReferenceNode(Node):
                 self._publish_state(None)
             else:
                 self.get_logger().info(f"new profile {profile!r} applies at the next start")
-        return SetParametersResult(successful=True)
 
     # -- loop -------------------------------------------------------------------------------
 

@@ -28,7 +28,7 @@ rig:
     kp: {type: double, read_only: true,
       description: "Position gain of the rig's cascaded P/P controller (1/s)", validation: {gt<>: [0.0]}}
     kv: {type: double, read_only: true,
-      description: "Velocity gain of the rig's cascaded P/P controller (V/(m/s))", validation: {gt<>: [0.0]}}
+      description: "Velocity gain of the rig's cascaded P/P controller (V s/m)", validation: {gt<>: [0.0]}}
     delay_samples: {type: int, read_only: true,
       description: "Samples of delay on vir before the saturation; 0 = none (samples)", validation: {gt_eq<>: [0]}}
   simulator:

@@ -3,7 +3,7 @@
 # "(check: name)" marks a relation to other parameters, checked in code by that named check.
 plant_sim:
   sample_period: {type: double, read_only: true,
-    description: "Sample period of the plant, its sensors and /clock (s); must equal the controller's and be a whole number of nanoseconds (check: sample_period_whole_ns)",
+    description: "Sample period of the plant, its sensors and /clock (s); must equal the controller's and be a whole number of nanoseconds (the node refuses to start otherwise)",
     validation: {bounds<>: [1.0e-6, 1.0]}}
   internal_step: {type: double, read_only: true,
     description: "Exact-discretisation step inside a sample (s); must divide sample_period into whole steps (check: internal_step_divides_sample_period)",
@@ -19,7 +19,7 @@ plant_sim:
     current_loop_time_constant: {type: double, read_only: true,
       description: "First-order lag of the current loop (s)", validation: {gt<>: [0.0]}}
     command_delay: {type: double, read_only: true,
-      description: "Delay from a sample instant until the command computed from it acts: whole internal steps, at most 4 samples (s) (check: command_delay_in_whole_steps); realtime timing needs at least one sample (check: realtime_needs_command_delay)",
+      description: "Delay from a sample instant until the command computed from it acts: whole internal steps, at most 4 samples (s) (check: command_delay_in_whole_steps); realtime timing needs at least one sample (the node refuses to start otherwise)",
       validation: {gt_eq<>: [0.0]}}
   motor:
     inertia: {type: double, read_only: true,
@@ -33,7 +33,7 @@ plant_sim:
     inertia: {type: double, read_only: true,
       description: "Ball screw inertia (kg m^2)", validation: {gt<>: [0.0]}}
     lead: {type: double, read_only: true,
-      description: "Ball screw lead (m/rev); i = lead / 2 pi", validation: {gt<>: [0.0]}}
+      description: "Ball screw lead; i = lead / 2 pi (m/rev)", validation: {gt<>: [0.0]}}
   carriage:
     mass: {type: double, read_only: true,
       description: "Carriage mass with load (kg)", validation: {gt<>: [0.0]}}
@@ -101,7 +101,7 @@ plant_sim:
       description: "Sim time at which the load force steps to step_force (s)", validation: {gt_eq<>: [0.0]}}
   fault:
     drop_measurement_fraction: {type: double, read_only: false,
-      description: "Fault injection: fraction of samples whose measurement is not published (seeded; the plant steps on with the held command, in lockstep without waiting) (-)",
+      description: "Fault injection: fraction of samples whose measurement is not published (seeded; the plant steps on with the held command, in lockstep without waiting; at 1.0 it would never return to the executor) (-)",
       validation: {bounds<>: [0.0, 0.9]}}
     seed: {type: int, read_only: true,
       description: "Seed of the lost-measurement pattern, as scenario.measurement_drops (-)",
