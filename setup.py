@@ -40,6 +40,7 @@ setup(
             "emps_identify = emps_control.identify:main",
             "emps_rig_replay = emps_control.rig:main",
             "emps_bag_reindex = emps_control.bag_reindex:main",
+            "emps_parameter_doc = emps_control.parameter_doc:main",
         ],
     },
 )

@@ -63,7 +63,7 @@ class DesignParamError(ParameterError, DesignError):
 
 @dataclasses.dataclass(frozen=True)
 class DesignSettings:
-    """Weights of the LQR/LQE design (see config/controller.yaml for meaning and units)."""
+    """Weights of the LQR/LQE design (meaning, units and rules: the controller schema)."""
 
     sample_period: float
     design_delay: float

@@ -39,16 +39,20 @@ class SchemaError(ValueError):
     """A schema file is malformed: a bug of the package, reported at load."""
 
 
+def _number(value) -> str:
+    return str(value) if isinstance(value, int) else f"{value:g}"
+
+
 def _rule_text(validator: str, args: tuple) -> str:
     """Return the rule a validator states, as the error messages and the docs say it."""
     if validator == "bounds<>":
-        return f"must be in [{args[0]:g}, {args[1]:g}]"
+        return f"must be in [{_number(args[0])}, {_number(args[1])}]"
     if validator == "one_of<>":
         return "must be one of: " + ", ".join(args[0])
     if validator == "not_empty<>":
         return "must not be empty"
     sign = {"gt<>": ">", "gt_eq<>": ">=", "lt<>": "<", "lt_eq<>": "<="}[validator]
-    return f"must be {sign} {args[0]:g}"
+    return f"must be {sign} {_number(args[0])}"
 
 
 def _holds(validator: str, args: tuple, value) -> bool:

@@ -287,3 +287,18 @@ def test_plant_applies_an_accepted_run_time_parameter_after_the_checks(rclpy_con
     finally:
         _stop(instance)
 
+
+
+def test_parameter_reference_doc_is_generated_from_the_schemas(tmp_path, capsys):
+    """doc/parameters.md is what emps_parameter_doc writes; a stale one fails --check."""
+    from emps_control import parameter_doc
+
+    assert parameter_doc.main(["--check"]) == 0, "doc/parameters.md is stale: run " \
+        "python -m emps_control.parameter_doc"
+    stale = tmp_path / "parameters.md"
+    stale.write_text(parameter_doc.DOC.read_text().replace("must be > 0", "must be >= 0", 1))
+    assert parameter_doc.main(["--check", "--output", str(stale)]) == 1
+    assert "stale" in capsys.readouterr().err
+    for node in NODES:
+        for name, rule in node_schema(node).rules.items():
+            assert f"| `{name}` | {rule.type} |" in parameter_doc.DOC.read_text(), name
