@@ -31,6 +31,7 @@ EXECUTABLES = {
     "emps_identify": "emps_control.identify:main",
     "emps_rig_replay": "emps_control.rig:main",
     "emps_bag_reindex": "emps_control.bag_reindex:main",
+    "emps_parameter_doc": "emps_control.parameter_doc:main",
 }
 
 EXEC_DEPENDS = {
@@ -204,3 +205,40 @@ def test_installed_package_finds_installed_config(colcon_install):
     module, config = (os.path.realpath(path) for path in found)
     assert module.startswith(os.path.realpath(site) + os.sep), module
     assert config == os.path.realpath(colcon_install / "share" / PACKAGE / "config")
+
+
+def test_installed_package_finds_its_parameter_schemas(colcon_install):
+    """The schemas are package data: the installed modules load every node's from site-packages."""
+    (site,) = colcon_install.glob("lib/python3*/site-packages")
+    found = _run_in_prefix(
+        colcon_install,
+        "import json\n"
+        "from emps_control import config\n"
+        "from emps_plant_sim import params\n"
+        "print(json.dumps([config.__file__]"
+        " + [len(config.node_schema(node).rules) for node in config.NODES]"
+        " + [str(params.SCHEMA_DIR)]))\n",
+        pythonpath=str(site),
+    )
+    module, *counts, plant_dir = found
+    assert os.path.realpath(module).startswith(os.path.realpath(site) + os.sep), module
+    assert os.path.realpath(plant_dir).startswith(os.path.realpath(site) + os.sep), plant_dir
+    assert all(count > 0 for count in counts), counts
+
+
+def test_wheel_holds_the_parameter_schemas(tmp_path):
+    """A wheel (what pip installs from a clean clone) carries every schema file."""
+    import shutil
+    import zipfile
+
+    import ros2_cli
+
+    source = tmp_path / "src"      # a copy: a build leaves build/ and *.egg-info behind
+    shutil.copytree(REPO, source, ignore=shutil.ignore_patterns(*ros2_cli.NOT_SOURCE))
+    subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation",
+                    "-q", "-w", str(tmp_path / "dist"), str(source)], check=True,
+                   capture_output=True, timeout=300)
+    (wheel,) = (tmp_path / "dist").glob("*.whl")
+    names = set(zipfile.ZipFile(wheel).namelist())
+    schemas = sorted(str(p.relative_to(REPO)) for p in REPO.glob("*/schema/*.yaml"))
+    assert len(schemas) == 5 and set(schemas) <= names, sorted(names)
