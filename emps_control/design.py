@@ -32,11 +32,11 @@ import control
 import numpy as np
 import scipy.linalg
 
-from emps_plant_sim.checks import ParameterError
 from emps_plant_sim.model import LinearModel, linear_model
 from emps_plant_sim.params import PlantParams
 
 from .config import node_schema
+from .friction_model import ControllerParamError
 
 _LQR_KEYS = ("position_tolerance", "twist_tolerance", "motor_velocity_tolerance",
              "screw_velocity_tolerance", "torque_tolerance", "control_tolerance")
@@ -55,10 +55,8 @@ class DesignError(ValueError):
     """A controller design parameter is invalid or the design fails."""
 
 
-class DesignParamError(ParameterError, DesignError):
+class DesignParamError(ControllerParamError, DesignError):
     """A design parameter breaks a rule of the controller schema (or a relation)."""
-
-    owner = "controller"
 
 
 @dataclasses.dataclass(frozen=True)

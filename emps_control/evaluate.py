@@ -14,7 +14,7 @@ import time
 import numpy as np
 
 from . import compensation
-from .friction_model import FrictionModelError
+from .friction_model import ControllerParamError
 from .metrics import METRIC_KEYS
 from .reference import ReferenceParamError
 from .scenario import SCENARIOS, Setup, load_force_of, metrics, run
@@ -181,7 +181,7 @@ def main(argv=None) -> int:
         runs, traces = evaluate(setup, scenarios, modes, scales, args.adapt_cycles,
                                 args.sample_period,
                                 lambda msg: print(msg, file=sys.stderr, flush=True), seeds)
-    except (ValueError, OSError, ReferenceParamError, FrictionModelError) as err:
+    except (ValueError, OSError, ReferenceParamError, ControllerParamError) as err:
         print(f"emps_evaluate: {err}", file=sys.stderr)
         return 2
     print(format_table(runs))

@@ -12,12 +12,8 @@ from .config import node_schema
 SCHEMA = node_schema("controller")
 
 
-class FrictionModelError(ValueError):
-    """A friction model parameter is invalid."""
-
-
-class FrictionModelParamError(ParameterError, FrictionModelError):
-    """A friction model parameter breaks a rule of the controller schema."""
+class ControllerParamError(ParameterError):
+    """A controller parameter breaks a rule of its schema (the friction model's, the design's)."""
 
     owner = "controller"
 
@@ -38,7 +34,7 @@ class FrictionModelParams:
     def from_dict(cls, flat: dict) -> "FrictionModelParams":
         """Read the ``friction_model.*`` parameters, validated with the controller schema."""
         names = [field.name for field in dataclasses.fields(cls)]
-        values = SCHEMA.validate(flat, FrictionModelParamError,
+        values = SCHEMA.validate(flat, ControllerParamError,
                                  [f"friction_model.{name}" for name in names])
         return cls(**{name: values[f"friction_model.{name}"] for name in names})
 

@@ -5,7 +5,7 @@ import math
 
 import pytest
 
-from emps_control.friction_model import FrictionModel, FrictionModelError, FrictionModelParams
+from emps_control.friction_model import ControllerParamError, FrictionModel, FrictionModelParams
 
 TS = 1e-3
 RES = 1.25e-6
@@ -170,11 +170,11 @@ def test_params_from_dict_round_trip():
     ("adapt", None, "missing"),
 ])
 def test_bad_params_are_refused_by_name(key, value, match):
-    """Each invalid parameter raises a FrictionModelError naming it."""
+    """Each invalid parameter raises a ControllerParamError naming it."""
     flat = dict(FLAT)
     if value is None:
         del flat[f"friction_model.{key}"]
     else:
         flat[f"friction_model.{key}"] = value
-    with pytest.raises(FrictionModelError, match=match):
+    with pytest.raises(ControllerParamError, match=match):
         FrictionModelParams.from_dict(flat)

@@ -193,37 +193,26 @@ def test_ament_index_resolves_prefix(colcon_install):
 
 
 def test_installed_package_finds_installed_config(colcon_install):
-    """The installed ``emps_control.config`` falls back to the share folder, not the source."""
+    """The installed ``emps_control.config`` falls back to the share folder, not the source.
+
+    The parameter schemas are package data: the installed modules load every node's from
+    site-packages.
+    """
     (site,) = colcon_install.glob("lib/python3*/site-packages")
     found = _run_in_prefix(
         colcon_install,
         "import json\n"
         "import emps_control.config as c\n"
-        "print(json.dumps([c.__file__, str(c.config_dir())]))\n",
+        "from emps_plant_sim import params\n"
+        "print(json.dumps([c.__file__, str(c.config_dir()), str(params.SCHEMA_DIR)]"
+        " + [len(c.node_schema(node).rules) for node in c.NODES]))\n",
         pythonpath=str(site),
     )
-    module, config = (os.path.realpath(path) for path in found)
+    module, config, plant_schemas = (os.path.realpath(path) for path in found[:3])
     assert module.startswith(os.path.realpath(site) + os.sep), module
     assert config == os.path.realpath(colcon_install / "share" / PACKAGE / "config")
-
-
-def test_installed_package_finds_its_parameter_schemas(colcon_install):
-    """The schemas are package data: the installed modules load every node's from site-packages."""
-    (site,) = colcon_install.glob("lib/python3*/site-packages")
-    found = _run_in_prefix(
-        colcon_install,
-        "import json\n"
-        "from emps_control import config\n"
-        "from emps_plant_sim import params\n"
-        "print(json.dumps([config.__file__]"
-        " + [len(config.node_schema(node).rules) for node in config.NODES]"
-        " + [str(params.SCHEMA_DIR)]))\n",
-        pythonpath=str(site),
-    )
-    module, *counts, plant_dir = found
-    assert os.path.realpath(module).startswith(os.path.realpath(site) + os.sep), module
-    assert os.path.realpath(plant_dir).startswith(os.path.realpath(site) + os.sep), plant_dir
-    assert all(count > 0 for count in counts), counts
+    assert plant_schemas.startswith(os.path.realpath(site) + os.sep), plant_schemas
+    assert all(count > 0 for count in found[3:]), found
 
 
 def test_wheel_holds_the_parameter_schemas(tmp_path):

@@ -70,7 +70,7 @@ from trajectory_msgs.msg import JointTrajectory
 from emps_control.config import load_plant_params, node_schema
 from emps_control.controller import ControllerOutput
 from emps_control.design import DesignError, DesignParamError, DesignSettings, design
-from emps_control.friction_model import FrictionModelError, FrictionModelParams
+from emps_control.friction_model import ControllerParamError, FrictionModelParams
 from emps_control.nodes.lifecycle import ManagedNode
 from emps_control.nodes.messages import kv as _kv
 from emps_control.nodes.messages import listened, plant_run
@@ -129,7 +129,7 @@ def _bool(value: bool) -> str:
 class ControllerNode(ManagedNode):
     """Step the controller once per paired measurement and reference (while active)."""
 
-    configure_errors = (PlantParamError, DesignError, FrictionModelError, ValueError, OSError)
+    configure_errors = (PlantParamError, DesignError, ControllerParamError, ValueError, OSError)
     startup_error = NodeStartError
 
     def __init__(self, **kwargs):
@@ -245,7 +245,7 @@ class ControllerNode(ManagedNode):
                 new_design = design(self.model, DesignSettings.from_dict(flat))
             if any(name.startswith("friction_model.") for name in changed):
                 new_fm = FrictionModelParams.from_dict(flat)
-        except (ValueError, ArithmeticError, DesignError, FrictionModelError) as exc:
+        except (ValueError, ArithmeticError, DesignError, ControllerParamError) as exc:
             return SetParametersResult(successful=False, reason=str(exc))
         except Exception as exc:  # a numerical failure of the redesign must not kill the node
             return SetParametersResult(successful=False, reason=f"{type(exc).__name__}: {exc}")
