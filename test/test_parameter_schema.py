@@ -198,6 +198,23 @@ def test_strict_bound_refused_by_param_set_and_offline_with_the_same_message(
 
 
 @pytest.mark.ros
+def test_unknown_choice_refused_by_the_schema_check(rclpy_context, tmp_path):
+    """``compensation = bogus`` (``one_of<>``; no range can say it): refused, nothing changed."""
+    from rclpy.parameter import Parameter
+
+    instance = _start("controller", rclpy_context, tmp_path)
+    try:
+        result, = instance.set_parameters([Parameter("compensation", value="bogus")])
+        assert not result.successful
+        assert result.reason == ("controller parameter 'compensation' = 'bogus': must be one "
+                                 "of: none, linear, injected, feedforward, switched")
+        assert instance.get_parameter("compensation").value == "injected"
+        assert instance.controller.compensation == "injected"
+    finally:
+        _stop(instance)
+
+
+@pytest.mark.ros
 def test_reference_value_refused_alike_by_param_set_and_build_profile(rclpy_context, tmp_path):
     """``distance = 0`` is refused by the node's on-set check and offline, in the same words."""
     from rclpy.parameter import Parameter
