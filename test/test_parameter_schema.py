@@ -91,10 +91,10 @@ def test_choices_are_the_ones_the_code_dispatches_on():
     """The schema's ``one_of<>`` lists are the names the code knows."""
     assert node_schema("controller").rules["compensation"].choices() == tuple(compensation.NAMES)
     assert node_schema("reference_generator").rules["profile"].choices() == PROFILE_NAMES
-    from emps_control.nodes import plant_node
-    from emps_control.nodes.plant_node import PlantSimNode  # noqa: F401 (loads the node module)
-
-    assert set(plant_node.TIMING_MODES) == {"lockstep", "realtime"}
+    plant_node = (REPO / "emps_control" / "nodes" / "plant_node.py").read_text()
+    modes = node_schema("plant_sim").rules["timing_mode"].choices()
+    assert modes == ("lockstep", "realtime")
+    assert all(f'"{mode}"' in plant_node for mode in modes)
 
 
 def test_a_malformed_schema_is_refused_at_load(tmp_path):
@@ -266,6 +266,9 @@ def test_start_value_breaking_the_schema_refused_with_the_offline_message(rclpy_
     with pytest.raises(InvalidParameterValueException) as started:
         _start("plant_sim", rclpy_context, tmp_path, [("coupling.stiffness", 0.0)])
     assert str(offline.value) in str(started.value)
+    with pytest.raises(InvalidParameterValueException,
+                       match="'timing_mode' = 'fast': must be one of: lockstep, realtime"):
+        _start("plant_sim", rclpy_context, tmp_path, [("timing_mode", "fast")])
 
 
 @pytest.mark.ros

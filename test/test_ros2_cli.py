@@ -113,13 +113,19 @@ def test_param_get_set_describe_dump(drive, tmp_path):
     assert _value(param(ws, *get).stdout) == "String switched"
     refused = param(ws, "set", "/controller", "compensation", "magic")
     assert "Setting parameter failed" in refused.stderr, refused.stdout + refused.stderr
+    assert "'compensation' = 'magic': must be one of: none, linear" in refused.stderr
     assert _value(param(ws, *get).stdout) == "String switched"
     param(ws, "set", "/controller", "compensation", "injected")
+    # A strict bound of the schema (gt<> 0): the offline loader's message, word for word.
+    refused = param(ws, "set", "/controller", "friction_model.adaptation_window", "0.0")
+    assert "controller parameter 'friction_model.adaptation_window' = 0.0: must be > 0" in \
+        refused.stderr, refused.stdout + refused.stderr
 
     describe = param(ws, "describe", "/controller",
                        "disturbance_bandwidth_scale").stdout
     assert "Type: double" in describe, describe
     assert re.search(r"Min value: 0\.01", describe) and re.search(r"Max value: 20\.0", describe)
+    assert "Additional constraints: must be in [0.01, 20]" in describe, describe
 
     dump = param(ws, "dump", "/controller")
     assert dump.returncode == 0, dump.stderr

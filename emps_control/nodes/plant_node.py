@@ -145,7 +145,6 @@ from emps_plant_sim.simulator import PlantSimulator
 NODE_NAME = "plant_sim"
 CONFIG = "plant"
 SCHEMA = node_schema(NODE_NAME)
-TIMING_MODES = SCHEMA.rules["timing_mode"].choices()
 TRACE_QOS = reliable_qos(1000)   # ground_truth
 CLOCK_QOS = reliable_qos(1000)   # /clock: reliable, so a recorder can get every tick
 STATE_PERIOD = 0.5      # s wall time between plant_state messages
@@ -240,9 +239,6 @@ class PlantSimNode(ManagedNode):
         self.params = self._declare_parameters()
         get = self.get_parameter
         self.timing_mode = get("timing_mode").value
-        if self.timing_mode not in TIMING_MODES:
-            raise NodeStartError(f"timing_mode '{self.timing_mode}': choose one of "
-                                 f"{', '.join(TIMING_MODES)}")
         if self.timing_mode == "realtime" \
                 and self.params.command_delay < self.params.sample_period * (1 - 1e-9):
             # A command is applied at the tick after the sample it answers: with less delay
