@@ -581,7 +581,7 @@ def test_bad_startup_parameters_exit_with_reason(nodes):
     """A node refuses to start on a bad parameter: exit code 1 and the reason in its log."""
     cases = {
         "plant_sim": ({"timing_mode": "sometimes"}, "timing_mode"),
-        "controller": ({"compensation": "bogus"}, "choose one of"),
+        "controller": ({"compensation": "bogus"}, "'compensation' = 'bogus': must be one of"),
         "reference_generator": ({"distance": 0.001}, "too short"),
         "recorder": ({"executor": "multi"}, "executor = 'multi'"),
     }
