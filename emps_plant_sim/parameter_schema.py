@@ -184,7 +184,7 @@ class Schema:
         """Return ``flat``'s values of ``names`` (default: all) coerced, or raise ``error``.
 
         ``error`` is a :class:`ParameterError` class (whose message names the owner, the
-        parameter, the value and the rule): the nodes' on-set checks raise the same ones.
+        parameter, the value and the rule): the nodes' on-set checks refuse with its message.
         """
         values = {}
         for name in self.rules if names is None else names:
