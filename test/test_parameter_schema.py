@@ -18,6 +18,7 @@ from emps_control import compensation
 from emps_control.config import NODES, load_config, load_plant_params, node_schema
 from emps_control.design import DesignSettings
 from emps_control.friction_model import FrictionModelParams
+from emps_control.nodes import plant_loop
 from emps_control.reference import PROFILE_NAMES, ReferenceParamError, build_profile
 from emps_plant_sim.parameter_schema import Rule, Schema, SchemaError
 from emps_plant_sim.params import PlantParamError, PlantParams
@@ -91,10 +92,7 @@ def test_choices_are_the_ones_the_code_dispatches_on():
     """The schema's ``one_of<>`` lists are the names the code knows."""
     assert node_schema("controller").rules["compensation"].choices() == tuple(compensation.NAMES)
     assert node_schema("reference_generator").rules["profile"].choices() == PROFILE_NAMES
-    plant_node = (REPO / "emps_control" / "nodes" / "plant_node.py").read_text()
-    modes = node_schema("plant_sim").rules["timing_mode"].choices()
-    assert modes == ("lockstep", "realtime")
-    assert all(f'"{mode}"' in plant_node for mode in modes)
+    assert node_schema("plant_sim").rules["timing_mode"].choices() == plant_loop.TIMING_MODES
 
 
 def test_a_malformed_schema_is_refused_at_load(tmp_path):
