@@ -13,7 +13,8 @@ from emps_control.nodes.supervisor import (
     RESET,
     SampleSupervisor,
     measurement_problem,
-    reference_problem,
+    measurement_values,
+    reference_values,
 )
 
 TS = 1_000_000   # ns
@@ -126,13 +127,8 @@ LIMITS = {"limits.travel": 0.5, "limits.max_velocity": 2.0, "limits.max_accelera
 
 
 def reference(points=((0.02, 0.0, 0.0), (0.02, 0.0, 0.0)), dt_ns=TS, names=("carriage",)):
-    """Return a reference message with ``points`` (position, velocity, acceleration)."""
-    from builtin_interfaces.msg import Duration
-    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
-    return JointTrajectory(joint_names=list(names), points=[
-        JointTrajectoryPoint(positions=[p], velocities=[v], accelerations=[a],
-                             time_from_start=Duration(nanosec=j * dt_ns))
-        for j, (p, v, a) in enumerate(points)])
+    """Return (joint names, points) of a reference: ``points`` (position, velocity, accel)."""
+    return list(names), [([p], [v], [a], j * dt_ns) for j, (p, v, a) in enumerate(points)]
 
 
 @pytest.mark.parametrize("msg, announced, problem", [
@@ -153,7 +149,43 @@ def reference(points=((0.02, 0.0, 0.0), (0.02, 0.0, 0.0)), dt_ns=TS, names=("car
      "position 0.0 m, but the reference of the sample before gave 0.02 m"),     # spoofed
     (reference(((0.02, 0.05, 0.0), (0.02, 0.05, 0.0))), (0.02, 0.0, 0.0), "velocity 0.05"),
 ])
-def test_reference_problem(msg, announced, problem):
+def test_reference_values(msg, announced, problem):
     """Time step, jerk, limits and continuity with what the sample before announced."""
-    found = reference_problem(msg, TS, LIMITS, announced)
+    parsed, found = reference_values(*msg, TS, LIMITS, announced)
     assert (problem in found) if problem else found == "", found
+    assert (parsed is None) == bool(problem)
+
+
+def test_reference_values_rebuild_the_jerk_and_the_next_point():
+    """The reference of the stamp has jerk (a1 - a0) / Ts; the next point is the second one."""
+    (ref, following), problem = reference_values(
+        *reference(((0.01, 0.1, 0.5), (0.0101, 0.1005, 0.6))), TS, LIMITS, None)
+    assert problem == ""
+    assert tuple(ref) == (0.01, 0.1, 0.5, (0.6 - 0.5) / 1e-3)
+    assert following == (0.0101, 0.1005, 0.6)
+
+
+def test_reference_values_need_the_three_arrays():
+    """A point without accelerations is refused, not an IndexError."""
+    names, points = reference()
+    points = [(p, v, [], t) for p, v, _, t in points]
+    assert reference_values(names, points, TS, LIMITS, None) == (
+        None, "need two points with positions, velocities, accelerations of 'carriage'")
+
+
+MEASUREMENT_LIMITS = {"limits.measured_position": 0.5, "limits.max_motor_velocity": 100.0}
+
+
+@pytest.mark.parametrize("position, velocity, problem", [
+    (0.02, 1.5, ""),
+    (0.5, -100.0, ""),                                       # the limits themselves pass
+    (0.5000001, 0.0, "carriage position 0.5000001 m beyond +-0.5 m"),
+    (0.0, -100.5, "motor velocity -100.5 rad/s beyond +-100 rad/s"),
+    (math.nan, 0.0, "carriage position nan"),
+])
+def test_measurement_values(position, velocity, problem):
+    """Finite values within the limits give (motor velocity, carriage position)."""
+    values, found = measurement_values(["motor", "carriage"], [math.nan, position],
+                                       [velocity, math.nan], MEASUREMENT_LIMITS)
+    assert (problem in found) if problem else found == "", found
+    assert values == (None if problem else (velocity, position))

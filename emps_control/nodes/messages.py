@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from diagnostic_msgs.msg import KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 
 
 def listened(publisher) -> bool:
@@ -23,6 +23,16 @@ def kv(key: str, value) -> KeyValue:
     else:
         text = str(value)
     return KeyValue(key=key, value=text)
+
+
+def status_array(name: str, message: str, values, stamp=None) -> DiagnosticArray:
+    """Return a DiagnosticArray of one OK status of this package; ``values``: (key, value)s."""
+    msg = DiagnosticArray(status=[DiagnosticStatus(
+        level=DiagnosticStatus.OK, name=name, hardware_id="emps_control", message=message,
+        values=[kv(key, value) for key, value in values])])
+    if stamp is not None:
+        msg.header.stamp = stamp
+    return msg
 
 
 def readers_key(topic: str) -> str:

@@ -16,7 +16,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
-from emps_control.nodes.stamps import ns_of
+from emps_control.reference import ReferenceSample
 
 FUTURE_WINDOW = 1.0  # s: a stamp further ahead than this is a jump ...
 CONFIRM = 3          # ... taken only once this many valid ones follow each other sample by sample
@@ -49,46 +49,70 @@ def measurement_problem(names, positions, velocities) -> str:
     return ""
 
 
-def reference_problem(msg, period_ns: int, limits: dict, announced: tuple | None) -> str:
-    """'' if a JointTrajectory reference may be used, else what is wrong with it.
+def measurement_values(names, positions, velocities, limits: dict) -> tuple[tuple | None, str]:
+    """((motor velocity, carriage position), '') of a JointState, or (None, what is wrong).
 
-    ``limits``: the controller's ``limits.travel``, ``limits.max_velocity``,
-    ``limits.max_acceleration``, ``limits.max_jerk``.
-
-    ``announced``: (position, velocity, acceleration) that the valid reference of the sample
-    before gave for this one as its second point, or None.
+    ``limits``: the controller's ``limits.measured_position`` and ``limits.max_motor_velocity``.
     """
-    names = list(msg.joint_names)
+    problem = measurement_problem(names, positions, velocities)
+    if problem:
+        return None, problem
+    names = list(names)
+    velocity = velocities[names.index("motor")]
+    position = positions[names.index("carriage")]
+    if abs(position) > limits["limits.measured_position"]:
+        return None, (f"carriage position {position!r} m beyond "
+                      f"+-{limits['limits.measured_position']:g} m")
+    if abs(velocity) > limits["limits.max_motor_velocity"]:
+        return None, (f"motor velocity {velocity!r} rad/s beyond "
+                      f"+-{limits['limits.max_motor_velocity']:g} rad/s")
+    return (float(velocity), float(position)), ""
+
+
+def reference_values(names, points, period_ns: int, limits: dict,
+                     announced: tuple | None) -> tuple[tuple | None, str]:
+    """Return ((reference of the stamp, next point), "") of a reference, or (None, the problem).
+
+    ``points``: the message's points as (positions, velocities, accelerations, time_from_start
+    in ns); the jerk is rebuilt as (a1 - a0) / Ts, as :attr:`ReferenceSample.jerk` is defined,
+    and the next point is (position, velocity, acceleration) of ``carriage``. ``limits``: the
+    controller's ``limits.travel``, ``limits.max_velocity``, ``limits.max_acceleration``,
+    ``limits.max_jerk``. ``announced``: (position, velocity, acceleration) that the valid
+    reference of the sample before gave for this one as its second point, or None.
+    """
+    names = list(names)
     if "carriage" not in names:
-        return f"joint names {names} lack 'carriage'"
+        return None, f"joint names {names} lack 'carriage'"
     index = names.index("carriage")
     try:
-        points = [(p.positions[index], p.velocities[index], p.accelerations[index])
-                  for p in msg.points[:2]]
+        pva = [(p[0][index], p[1][index], p[2][index]) for p in points[:2]]
     except IndexError:
-        points = []
-    if len(points) < 2:
-        return "need two points with positions, velocities, accelerations of 'carriage'"
-    values = [v for point in points for v in point]
+        pva = []
+    if len(pva) < 2:
+        return None, "need two points with positions, velocities, accelerations of 'carriage'"
+    values = [v for point in pva for v in point]
     if not all(math.isfinite(v) for v in values):
-        return f"non-finite values {values}"
-    dt_ns = ns_of(msg.points[1].time_from_start) - ns_of(msg.points[0].time_from_start)
+        return None, f"non-finite values {values}"
+    dt_ns = points[1][3] - points[0][3]
     if dt_ns != period_ns:
-        return f"points {dt_ns} ns apart, not the sample period {period_ns} ns"
+        return None, f"points {dt_ns} ns apart, not the sample period {period_ns} ns"
     checks = (("position", 0, "m", "limits.travel"),
               ("velocity", 1, "m/s", "limits.max_velocity"),
               ("acceleration", 2, "m/s^2", "limits.max_acceleration"))
     for what, i, unit, limit in checks:
-        for point in points:
+        for point in pva:
             if abs(point[i]) > limits[limit]:
-                return f"{what} {point[i]!r} {unit} beyond +-{limits[limit]:g} {unit}"
-    jerk = (points[1][2] - points[0][2]) / (period_ns * 1e-9)
+                return None, f"{what} {point[i]!r} {unit} beyond +-{limits[limit]:g} {unit}"
+    jerk = (pva[1][2] - pva[0][2]) / (period_ns * 1e-9)
     if abs(jerk) > limits["limits.max_jerk"]:
-        return f"jerk {jerk!r} m/s^3 beyond +-{limits['limits.max_jerk']:g} m/s^3"
+        return None, f"jerk {jerk!r} m/s^3 beyond +-{limits['limits.max_jerk']:g} m/s^3"
     if announced is not None:
-        return continuity_problem(points[0], announced)
-    return ""
-
+        problem = continuity_problem(pva[0], announced)
+        if problem:
+            return None, problem
+    (p0, v0, a0), following = pva
+    return (ReferenceSample(float(p0), float(v0), float(a0), float(jerk)),
+            tuple(float(v) for v in following)), ""
 
 
 def continuity_problem(point, announced) -> str:
