@@ -155,3 +155,32 @@ def test_an_announced_reset_restarts_the_run_at_rest(profile):
     assert answer.action == RESET
     assert _ks(answer) == [0, 1] and answer.events == ((STARTED, 0),)
     assert answer.samples[0].offset == 0.0 and schedule.k_start == 0
+
+
+@pytest.mark.parametrize("ns, sample", [
+    (7 * PERIOD_NS, (7, True)),
+    (7 * PERIOD_NS + 1, (7, False)),
+    (7 * PERIOD_NS - 1, (7, False)),
+    (7 * PERIOD_NS + PERIOD_NS // 2, (8, False)),     # half way: the later sample
+    (7 * PERIOD_NS + PERIOD_NS // 2 - 1, (7, False)),
+])
+def test_a_stamp_is_taken_as_its_nearest_sample(profile, ns, sample):
+    """An off-grid stamp is answered as the sample it is nearest to (and said to be off)."""
+    assert ReferenceSchedule(profile, PERIOD_NS, autostart=True).sample_of(ns) == sample
+
+
+def test_profile_state_counts_rejected_stamps_and_says_when(profile):
+    """Only a REJECT counts (not a repeat); start and end times follow the start sample."""
+    schedule = ReferenceSchedule(profile, PERIOD_NS, autostart=True)
+    for k in range(20):
+        schedule.answer(k, True)
+    schedule.answer(19, True)                        # a repeat
+    schedule.answer(5, True)                         # stale
+    schedule.answer(5000, True)                      # far future
+    values = dict(schedule.state_values())
+    assert values["rejected_stamps"] == 2
+    assert values["state"] == RUNNING and values["profile"] == profile.name
+    assert values["start_time"] == 0.0 and values["end_time"] == profile.duration
+    assert values["hold_position"] == profile.start_position
+    idle = dict(ReferenceSchedule(profile, PERIOD_NS, autostart=False).state_values())
+    assert idle["state"] == IDLE and math.isnan(idle["start_time"])

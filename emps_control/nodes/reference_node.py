@@ -1,48 +1,18 @@
 """``reference_generator`` node: the carriage reference for exactly the plant's sample k.
 
-A thin adapter over :func:`emps_control.reference.build_profile`. It needs no clock: it follows
-the plant's time through the ``measurement`` stamps (``t_k = k * Ts``) and publishes one sample
-ahead: on the measurement of sample k it publishes the ``reference`` of sample k + 1 (stamped
-``t_{k+1}``), so that the controller already holds it when the plant's next measurement arrives
-and the loop's critical path is plant -> controller -> plant. At the start of a run (the first
-measurement, or a plant reset) it publishes sample k too, and after a lost measurement of sample
-k-1 also sample k, which the lost one would have announced. The controller pairs reference and
-measurement by stamp, in lockstep and in realtime, with or without ``use_sim_time``. The profile
-time is ``(k - k_start) * Ts`` with the sample index k from the stamp: computed the same way as
-``scenario.run`` computes ``k * Ts``, so a profile started at sample 0 is bit-identical to the
-offline run.
-
-``reference`` (trajectory_msgs/JointTrajectory): joint ``carriage``, two points, positions (m),
-velocities (m/s), accelerations (m/s^2): ``time_from_start`` 0 with the profile at ``t_k`` and
-``time_from_start`` Ts with the profile at ``t_k + Ts``. The controller rebuilds the jerk as
-``(a1 - a0) / Ts``, exactly :attr:`ReferenceSample.jerk` (the mean jerk over the coming sample).
-
-Before the profile is started the generator publishes the hold position (at rest); after it
-ends, the end position. ``~/start`` (std_srvs/Trigger) starts it at the next sample not yet
-published (two samples after the measurement being answered), parameter
-``autostart`` at the first measurement (and again after a plant reset: a stamp going back
-that the plant announced with a new ``run`` in ``plant_state``, the rule the controller
-follows, :mod:`~emps_control.nodes.supervisor`; a stale, replayed or spoofed stamp is not
-answered and restarts nothing). State changes (idle, running, done) are logged and published on
-``profile_state`` (diagnostic_msgs/DiagnosticArray, reliable, keep last 1, transient local).
-``reference`` is reliable and volatile like the other loop topics (the writer keeps 1000
-samples). A repeated measurement stamp (the plant re-offering its first sample) is answered
-with the same messages.
-
-Parameters: the ``reference_generator`` section of ``config/reference.yaml`` (defaults read from
-that file), plus ``autostart``. A change is validated by building the profile (the reason is
-the :class:`ReferenceParamError` message); it applies at once when no profile runs, else at the
-next start. ``sample_period`` is read-only.
+Only a translation: which samples go out for a measurement, profile start / end and resets are
+:mod:`~emps_control.nodes.reference_schedule` (no rclpy, unit-tested); the node makes messages
+and log lines of its answers. For a user (topics, QoS, message layout, parameters, services):
+doc/nodes/reference_generator.md.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import functools
-import math
 
 from builtin_interfaces.msg import Duration
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
@@ -50,8 +20,7 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from emps_control.config import load_plant_params
-from emps_control.nodes.messages import kv as _kv
-from emps_control.nodes.messages import plant_run
+from emps_control.nodes.messages import plant_run, status_array
 from emps_control.nodes.parameters import (
     PARAMETER_ERRORS,
     NodeStartError,
@@ -129,7 +98,6 @@ class ReferenceNode(Node):
                                           bool(self.get_parameter("autostart").value))
         self._off_grid_warned = False
         self._last_msgs: list[JointTrajectory] = []
-        self.rejected_stamps = 0
 
         self._pub_reference = self.create_publisher(JointTrajectory, "reference", LOOP_QOS)
         self._pub_state = self.create_publisher(DiagnosticArray, "profile_state", STATE_QOS)
@@ -190,15 +158,10 @@ class ReferenceNode(Node):
 
     @quiet_on_shutdown
     def _on_measurement(self, msg: JointState) -> None:
-        """Decide what the stamp is (as the controller does), then answer it.
-
-        The stamps are compared on the sample grid (an off-grid stamp is rounded to its
-        sample, warned once); the values only decide whether the message may start a new run
-        or jump: a stamp going back restarts the profile only as the controller resets.
-        """
+        """Answer a measurement as the schedule decides (an off-grid stamp: its sample, warned)."""
         ns = ns_of(msg.header.stamp)
-        k, rest = divmod(ns + self.period_ns // 2, self.period_ns)
-        if rest != self.period_ns // 2 and not self._off_grid_warned:
+        k, on_grid = self.schedule.sample_of(ns)
+        if not on_grid and not self._off_grid_warned:
             self._off_grid_warned = True
             self.get_logger().warning(f"measurement stamp {ns} ns is not a multiple of the "
                                       f"sample period {self.period_ns} ns; using sample {k}")
@@ -207,10 +170,9 @@ class ReferenceNode(Node):
         answer = schedule.answer(k, not measurement_problem(msg.name, msg.position,
                                                             msg.velocity))
         if answer.action == REJECT:
-            self.rejected_stamps += 1
             self.get_logger().warning(f"measurement stamp {ns * 1e-9:.9f} s "
                                       f"{answer.reason}: not answered "
-                                      f"({self.rejected_stamps} so far)",
+                                      f"({schedule.rejected_stamps} so far)",
                                       throttle_duration_sec=1.0)
             self._publish_state(schedule.last_k)
             return
@@ -261,27 +223,9 @@ class ReferenceNode(Node):
 
     def _publish_state(self, k: int | None) -> None:
         schedule = self.schedule
-        profile = schedule.profile
-        start = (schedule.k_start * self.sample_period if schedule.k_start is not None
-                 else math.nan)
-        status = DiagnosticStatus(
-            level=DiagnosticStatus.OK, name=self.get_fully_qualified_name(),
-            hardware_id="emps_control", message=f"{schedule.state}: {profile.name}",
-            values=[
-                _kv("state", schedule.state),
-                _kv("profile", profile.name),
-                _kv("duration", profile.duration),
-                _kv("start_time", start),
-                _kv("end_time", start + profile.duration),
-                _kv("hold_position", schedule.hold),
-                _kv("events", {name: float(t) for name, t in profile.events.items()}),
-                _kv("rejected_stamps", self.rejected_stamps),
-            ])
-        msg = DiagnosticArray(status=[status])
-        if k is not None:
-            msg.header.stamp = stamp_of(k * self.period_ns)
-        self._pub_state.publish(msg)
-
+        self._pub_state.publish(status_array(
+            self.get_fully_qualified_name(), f"{schedule.state}: {schedule.profile.name}",
+            schedule.state_values(), None if k is None else stamp_of(k * self.period_ns)))
 
 def main(args=None) -> int:
     """Run the reference generator until Ctrl-C, SIGTERM or shutdown; return the exit code."""

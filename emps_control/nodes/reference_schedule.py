@@ -12,6 +12,7 @@ an :class:`Answer` into messages and log lines.
 from __future__ import annotations
 
 import dataclasses
+import math
 
 from emps_control.nodes.supervisor import REJECT, REPEAT, RESET, SampleSupervisor
 from emps_control.reference import Profile, ReferenceSample
@@ -62,6 +63,12 @@ class ReferenceSchedule:
         self._offset = 0.0       # profile positions are relative to where the last one ended
         self._next_k: int | None = None      # first sample not yet sent (None: a new run)
         self.last_k: int | None = None       # sample of the last measurement answered
+        self.rejected_stamps = 0             # measurements not answered (stamp rule)
+
+    def sample_of(self, ns: int) -> tuple[int, bool]:
+        """Return the sample nearest to stamp ``ns`` and whether ``ns`` is exactly on it."""
+        k, rest = divmod(ns + self.period_ns // 2, self.period_ns)
+        return k, rest == self.period_ns // 2
 
     def request_start(self) -> Profile:
         """Start the profile (the pending one if any) at the next sample not yet sent."""
@@ -80,6 +87,7 @@ class ReferenceSchedule:
         """Return what to send for the measurement of sample ``k`` (``valid``: its values)."""
         decision = self.supervisor.decide(k * self.period_ns, valid)
         if decision.action in (REJECT, REPEAT):
+            self.rejected_stamps += decision.action == REJECT
             return Answer(decision.action, decision.reason)
         events: list[tuple[str, int]] = []
         self.last_k = k
@@ -91,6 +99,16 @@ class ReferenceSchedule:
         samples = tuple(self._sample(j, events) for j in range(first, k + 2))
         self._next_k = k + 2
         return Answer(decision.action, samples=samples, events=tuple(events))
+
+    def state_values(self) -> list[tuple]:
+        """(key, value) of profile_state: the run, the profile and its times (s)."""
+        profile = self.profile
+        start = self.k_start * self.sample_period if self.k_start is not None else math.nan
+        return [("state", self.state), ("profile", profile.name),
+                ("duration", profile.duration), ("start_time", start),
+                ("end_time", start + profile.duration), ("hold_position", self.hold),
+                ("events", {name: float(t) for name, t in profile.events.items()}),
+                ("rejected_stamps", self.rejected_stamps)]
 
     def _sample(self, k: int, events: list) -> Sample:
         """Return the reference of sample k; start and end the profile on the way."""
