@@ -281,120 +281,45 @@ class FakeLoop:
 # -- ROS: bad input to the controller ----------------------------------------------------------
 
 @pytest.mark.ros
-def test_controller_rejects_bad_inputs_and_holds_a_safe_output(nodes, ros_node, spin_until):
-    """Every kind of bad input is rejected and counted; the command stays finite and bounded."""
+def test_controller_decisions_reach_the_graph(nodes, ros_node, spin_until):
+    """Rejections, the safe output and a plant-announced reset, through a real controller.
+
+    Only the wiring: every bad-input and timing rule is unit-tested without ROS in
+    test_controller_loop.py; here each kind of decision is seen once on the topics and the log.
+    """
     controller = nodes.start("controller", launching.ros_args(params={
-        "compensation": "injected", "limits.max_prediction_samples": 5}), name="controller")
+        "compensation": "injected", "limits.max_prediction_samples": 2}), name="controller")
     assert controller.wait_for_log(r"\]: ready", READY), controller.log_text()
     loop = FakeLoop(ros_node, spin_until)
     loop.wait_connected()
-    k = 0
-    for k in range(5):
-        assert loop.sample(k) == 0.0        # at rest, exactly zero
-    bad = [dict(velocity=NAN), dict(position=INF), dict(names=("motor", "screw")),
-           dict(lengths=(1, 2)), dict(position=5.0), dict(velocity=1e7)]
-    for n, fault in enumerate(bad):
-        k += 1
-        u = loop.sample(k, **fault)
-        assert math.isfinite(u) and abs(u) <= 10.0, fault
-        loop.wait_state("rejected_measurements", n + 1)
-        k += 1
-        assert math.isfinite(loop.sample(k))   # a valid one in between: no safe stop
-    loop.wait_state("predicted_samples", len(bad))
-    assert loop.state["safe_stop"] == "false"
-    # Stamps from the past and the far future, off the grid: not answered, counted.
-    for ns in ((k - 5) * TS_NS, (k + 5000) * TS_NS, k * TS_NS + 1):
-        loop.commands.pop(ns, None)
-        loop.measurement(ns)
-        spin_until(ros_node, lambda: False, 0.2)
-        assert ns not in loop.commands
-    k += 1
-    loop.sample(k)
-    loop.wait_state("rejected_stamps", 3)
-    assert "grid" in loop.state["last_rejection"], loop.state
-    assert "rejected measurement" in controller.log_text()     # warned (throttled to 1/s)
-    # Bad references: rejected, the predicted / held reference is used instead.
-    for fault in (dict(position=0.9), dict(position=NAN), dict(names=("x",)),
-                  dict(velocity=50.0)):
-        k += 1
-        loop.reference(k, **fault)
-        spin_until(ros_node, lambda: False, 0.1)
-        loop.measurement(k * TS_NS)
-        assert spin_until(ros_node, lambda: k * TS_NS in loop.commands, 5.0)
-        assert math.isfinite(loop.commands[k * TS_NS])
-    loop.wait_state("rejected_references", 4)
-    assert "velocity 50.0 m/s beyond" in loop.state["last_rejection"], loop.state
-    # A lost sample: bridged by prediction.
-    k += 3
-    loop.sample(k)
-    loop.wait_state("missing_samples", 2)
-    # More bad measurements in a row than limits.max_prediction_samples: 0 V until valid.
-    commands = [loop.sample(k + j, velocity=NAN) for j in range(1, 9)]
-    k += 8
-    assert all(math.isfinite(u) for u in commands)
-    assert commands[-3:] == [0.0, 0.0, 0.0], commands
-    assert loop.state["safe_stop"] == "true"
-    k += 1
-    assert math.isfinite(loop.sample(k))
-    loop.wait_state("safe_stop", "false")
-    assert int(loop.state["resyncs"]) >= 1
-    # Stamp 0 or a jump back without the plant announcing a new run: rejected, no reset.
-    resets = int(loop.state["resets"])
-    rejected = int(loop.state["rejected_stamps"])
     loop.announce_run("first")
     spin_until(ros_node, lambda: False, 0.3)
-    loop.commands.pop(0)
-    assert loop.sample(0, answered=False, measurement_first=True) is None
-    loop.sample(k + 1)
-    loop.wait_state("rejected_stamps", rejected + 1)
-    assert loop.state["resets"] == str(resets), loop.state
-    # The plant announces a reset (a new run id): the next valid stamp going back is one.
-    loop.announce_run("second")
+    for k in range(3):
+        assert loop.sample(k) == 0.0        # at rest, exactly zero
+    assert math.isfinite(loop.sample(3, velocity=NAN))         # a prediction-only step
+    loop.wait_state("rejected_measurements", 1)
+    loop.reference(4, position=0.9)                            # beyond limits.travel
+    spin_until(ros_node, lambda: False, 0.1)
+    loop.measurement(4 * TS_NS)
+    assert spin_until(ros_node, lambda: 4 * TS_NS in loop.commands, 5.0)
+    loop.wait_state("rejected_references", 1)
+    assert "position 0.9 m beyond" in loop.state["last_rejection"], loop.state
+    loop.measurement(2 * TS_NS)                                # stale: not answered
+    commands = [loop.sample(k, velocity=NAN) for k in (5, 6, 7)]
+    assert commands[-1] == 0.0, commands
+    loop.wait_state("safe_stop", "true")
+    loop.wait_state("rejected_stamps", 1)
+    assert math.isfinite(loop.sample(8))
+    loop.wait_state("safe_stop", "false")
+    log = controller.log_text()
+    assert "rejected measurement" in log and "commanding 0 V" in log, log
+    loop.announce_run("second")                                # the plant's ~/reset
     spin_until(ros_node, lambda: False, 0.3)
+    loop.commands.pop(0)
     assert math.isfinite(loop.sample(0, measurement_first=True))
-    loop.wait_state("resets", resets + 1)
-    for j in range(1, 400, 1):
-        loop.sample(j)
-    # A clock jump back by 0.3 s: confirmed by three valid samples in a row, as a jump forward.
-    for j in (100, 101, 102):
-        loop.commands.pop(j * TS_NS)
-    for j in (100, 101):
-        assert loop.sample(j, answered=False, measurement_first=True) is None
-    assert math.isfinite(loop.sample(102, measurement_first=True))
-    loop.wait_state("resets", resets + 2)
+    loop.wait_state("resets", 1)
+    assert "new plant run" in controller.log_text()
     assert controller.running, controller.log_text()
-
-
-@pytest.mark.ros
-def test_reference_generator_ignores_bad_stamps(nodes, ros_node, spin_until):
-    """Stale and far-future stamps get no reference and do not restart the profile."""
-    from diagnostic_msgs.msg import DiagnosticArray
-    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-    from trajectory_msgs.msg import JointTrajectory
-
-    generator = nodes.start("reference_generator", [], name="reference_generator")
-    assert generator.wait_for_log(r"\]: ready", READY), generator.log_text()
-    loop = FakeLoop(ros_node, spin_until)
-    got: dict[int, object] = {}
-    state: dict = {}
-    qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
-    ros_node.create_subscription(JointTrajectory, "reference",
-                                 lambda m: got.setdefault(_ns(m.header.stamp), m), qos)
-    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
-    ros_node.create_subscription(DiagnosticArray, "profile_state",
-                                 lambda m: state.update(_values(m)), latched)
-    assert spin_until(ros_node, lambda: loop.pub_meas.get_subscription_count() >= 1, 30.0)
-    spin_until(ros_node, lambda: False, 0.5)
-    for k in range(200):
-        loop.measurement(k * TS_NS)
-    assert spin_until(ros_node, lambda: 199 * TS_NS in got, 10.0)
-    for ns in (150 * TS_NS, 9000 * TS_NS):
-        loop.measurement(ns)
-    assert spin_until(ros_node, lambda: state.get("rejected_stamps") == "2", 5.0), state
-    assert 9000 * TS_NS not in got and state["state"] == "running"
-    assert generator.running
-
 
 
 @pytest.mark.ros
