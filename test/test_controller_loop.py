@@ -73,9 +73,17 @@ def run_at_rest(loop, samples, position=0.0):
     return outs
 
 
-def test_pairs_by_stamp_whichever_comes_second():
+def started(setup, position=0.001, limits=LIMITS):
+    """Return a loop and its twin core, each having stepped sample 0 towards ``position``."""
+    loop, twin = loop_of(setup), controller(setup)
+    ref(loop, 0, position)
+    meas(loop, 0, limits=limits)
+    twin.step(0.0, 0.0, rest(position))
+    return loop, twin
+
+
+def test_pairs_by_stamp_whichever_comes_second(setup):
     """The second of a sample's measurement and reference steps it, with the core's output."""
-    setup = Setup.load()
     loop, twin = loop_of(setup), controller(setup)
     first = meas(loop, 0, velocity=0.5, position=0.001)
     assert first.command is None and first.output is None          # waits for its reference
@@ -203,14 +211,16 @@ def test_references_of_past_stepped_and_far_future_samples(setup):
 def test_a_bad_reference_is_replaced_by_the_held_one(setup, fault, reason):
     """Carriage at rest at 20 mm: a bad reference gives exactly the command of the held one."""
     loop, twin = loop_of(setup), controller(setup)
-    for k in range(20):
+    twin.resync(0.0, 0.02)                               # the loop joins at sample 500
+    for k in range(500, 520):
         ref(loop, k, 0.02)
         meas(loop, k, position=0.02)
         twin.step(0.0, 0.02, rest(0.02))
-    out = ref(loop, 20, **{"p": 0.02, **fault})
+    out = ref(loop, 520, **{"p": 0.02, **fault})
     assert out.rejected and reason in out.rejected[0]
-    out = meas(loop, 20, position=0.02)
+    out = meas(loop, 520, position=0.02)
     assert out.command == twin.step(0.0, 0.02, rest(0.02)).u_servo
+    assert abs(out.command) < 0.01                       # the carriage stays at rest
     assert loop.rejected["references"] == 1
 
 
@@ -245,10 +255,7 @@ def test_a_moving_reference_goes_on_only_from_what_the_one_before_announced(setu
 
 def test_lost_measurements_are_bridged_with_the_held_command(setup):
     """Samples never received: one hold_step each, as the plant held the last command."""
-    loop, twin = loop_of(setup), controller(setup)
-    ref(loop, 0, 0.001)
-    meas(loop, 0)
-    twin.step(0.0, 0.0, rest(0.001))
+    loop, twin = started(setup)
     ref(loop, 3, 0.001)
     out = meas(loop, 3, position=0.0001)
     twin.hold_step()
@@ -259,10 +266,7 @@ def test_lost_measurements_are_bridged_with_the_held_command(setup):
 
 def test_an_invalid_measurement_is_a_prediction_only_step(setup):
     """Values beyond the limits: counted, the observer predicts without correction."""
-    loop, twin = loop_of(setup), controller(setup)
-    ref(loop, 0, 0.001)
-    meas(loop, 0)
-    twin.step(0.0, 0.0, rest(0.001))
+    loop, twin = started(setup)
     ref(loop, 1, 0.001)
     out = meas(loop, 1, velocity=1e7)                     # beyond limits.max_motor_velocity
     assert out.output == twin.step(None, None, rest(0.001))
@@ -277,10 +281,7 @@ def test_too_many_invalid_samples_give_a_safe_stop_until_a_valid_one(setup, limi
     Also when the limit was raised during the safe stop: it ended on stale estimates.
     """
     limits = {**LIMITS, "limits.max_prediction_samples": 5}
-    loop, twin = loop_of(setup), controller(setup)
-    ref(loop, 0, 0.001)
-    meas(loop, 0, limits=limits)
-    twin.step(0.0, 0.0, rest(0.001))
+    loop, twin = started(setup, limits=limits)
     commands = []
     for k in range(1, 9):
         ref(loop, k, 0.001)
