@@ -227,6 +227,7 @@ class ReferenceNode(Node):
             self.get_fully_qualified_name(), f"{schedule.state}: {schedule.profile.name}",
             schedule.state_values(), None if k is None else stamp_of(k * self.period_ns)))
 
+
 def main(args=None) -> int:
     """Run the reference generator until Ctrl-C, SIGTERM or shutdown; return the exit code."""
     return run_node(ReferenceNode, NODE_NAME, (NodeStartError, *PARAMETER_ERRORS), args)
