@@ -12,7 +12,7 @@ import dataclasses
 import numpy as np
 
 from emps_plant_sim.params import PlantParams
-from emps_plant_sim.simulator import PlantSimulator
+from emps_plant_sim.simulator import LoadStep, PlantSimulator
 
 from .config import load_config, load_plant_params
 from .controller import Controller
@@ -76,9 +76,8 @@ class Setup:
 
 def load_force_of(scenario: str):
     """Load force F_l(t) of a scenario (N)."""
-    if scenario == "disturbance":
-        return lambda t: DISTURBANCE_FORCE if t >= DISTURBANCE_TIME - 1e-12 else 0.0
-    return lambda t: 0.0
+    return LoadStep(DISTURBANCE_FORCE, DISTURBANCE_TIME) if scenario == "disturbance" \
+        else LoadStep()
 
 
 def measurement_drops(fraction: float, seed: int = 0):

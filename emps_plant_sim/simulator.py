@@ -32,6 +32,21 @@ STICK, SLIP = 0, 1
 _ROOT_XTOL = 1e-13  # s, event time accuracy
 
 
+class LoadStep(NamedTuple):
+    """The load force F_l(t) of the disturbance test: ``force`` (N) from sim time ``time`` (s) on.
+
+    One definition for the offline scenarios and the plant node, so that both apply the force
+    from the same sample: ``k * Ts`` rounds, hence the 1e-12 s slack.
+    """
+
+    force: float = 0.0
+    time: float = 0.0
+
+    def __call__(self, t: float) -> float:
+        """Return F_l(t) (N)."""
+        return self.force if t >= self.time - 1e-12 else 0.0
+
+
 class Measurement(NamedTuple):
     """What the sensors give at a sample instant."""
 

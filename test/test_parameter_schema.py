@@ -298,10 +298,10 @@ def test_plant_applies_an_accepted_run_time_parameter_after_the_checks(rclpy_con
     instance = _start("plant_sim", rclpy_context, tmp_path)
     try:
         result, = instance.set_parameters([Parameter("command_timeout", value=0.01)])
-        assert result.successful and instance.command_timeout == 0.01
+        assert result.successful and instance.loop.command_timeout == 0.01
         result, = instance.set_parameters([Parameter("disturbance.step_time", value=-1.0)])
         assert not result.successful and "disturbance.step_time" in result.reason
-        assert instance.step_time == 0.0
+        assert instance.load.time == 0.0
     finally:
         _stop(instance)
 

@@ -14,8 +14,8 @@ from rclpy.duration import Duration
 ACK_SLICE = 0.05        # s wall time of one wait for the readers' acknowledgements
 
 
-def unacknowledged(publishers, timeout: float, context) -> list:
-    """Wait up to ``timeout`` (s) per publisher for its readers; return those not all acked.
+def unacknowledged(publishers, timeout: float, context, k: int) -> list[str]:
+    """Wait up to ``timeout`` (s) per publisher for its readers; warn of those not all acked.
 
     ``publisher.wait_for_all_acked`` in slices, so that a shutdown of ``context`` cuts the
     wait short: one wait of the whole timeout kept the main thread in C for up to 5 s after a
@@ -29,6 +29,7 @@ def unacknowledged(publishers, timeout: float, context) -> list:
             if publisher.wait_for_all_acked(Duration(seconds=max(0.0, min(ACK_SLICE, left)))):
                 break
             if left <= ACK_SLICE or not context.ok():
-                late.append(publisher)
+                late.append(f"a reader of {publisher.topic_name} has not acknowledged sample "
+                            f"{k} within {timeout:g} s: it may lose samples")
                 break
     return late

@@ -293,6 +293,22 @@ class PlantLoop:
                 f"{'running' if self.running else 'idle'}, {self.mode}, "
                 f"{c.lockstep_misses + c.deadline_misses} miss(es), {c.late_commands} late")
 
+    def start_refusal(self, active: bool, k: int, t: float) -> str:
+        """Return why ``~/start`` is refused ('' if the run may start)."""
+        if not active:
+            return "not active: `ros2 lifecycle set plant_sim activate` first"
+        if self.running:
+            return f"already running ({self.mode}) at sample {k}, t = {t:.6f} s"
+        return ""
+
+    def reset_text(self, k: int, t: float) -> str:
+        """Return ``~/reset``'s answer: the run that ends here, what follows (call before reset)."""
+        c = self.counts
+        return (f"reset to rest at sample 0, t = 0 (clock restarted); was sample {k}, "
+                f"t = {t:.6f} s, {c.lockstep_misses} lockstep miss(es), {c.deadline_misses} "
+                f"deadline miss(es), {c.late_commands} late command(s)"
+                f"{'; running' if self.running else '; waiting for ~/start'}")
+
     def _accept(self, u: float, stamp_ns: int, now: int) -> bool:
         """Hold ``u``; return whether this ends a watchdog trip."""
         self.u_held, self._u_stamp_ns = u, stamp_ns
@@ -322,3 +338,16 @@ class PlantLoop:
         self.counts.watchdog_trips += 1
         self.watchdog_trip_delay = (now - self._last_command) * 1e-9
         return reason
+
+
+LOAD_FORCE_FACTOR = 4.0  # |step_force| <= this x (max motor torque / i): "a few times over"
+
+
+def step_force_within_drive(params: PlantParams) -> dict:
+    """Return the range of ``disturbance.step_force``: the drive's (a relation check).
+
+    Up to LOAD_FORCE_FACTOR times what the full motor torque holds: the saturation tests need
+    more than the motor can hold, a million newtons only throw the carriage off the screw.
+    """
+    force = LOAD_FORCE_FACTOR * params.max_load_force
+    return {"disturbance.step_force": (-force, force)}

@@ -1,11 +1,9 @@
 """``plant_sim`` node: the simulated EMPS drive on the ROS graph, a translation only.
 
-Why so little here: the physics is :mod:`emps_plant_sim.simulator`, when to step and with which
-command :class:`~emps_control.nodes.plant_loop.PlantLoop`, the message layouts
-:mod:`~emps_control.nodes.plant_messages`; all of them are tested without ROS. This module
-makes the endpoints and timers, turns messages and timer events into loop calls and publishes
-what the loop decides. User documentation (timing modes, topics, QoS, message layouts):
-doc/nodes/plant_sim.md.
+The physics is :mod:`emps_plant_sim.simulator`, when to step and with which command
+:class:`~emps_control.nodes.plant_loop.PlantLoop`, the message layouts
+:mod:`~emps_control.nodes.plant_messages` (all tested without ROS); this module makes the
+endpoints and timers and publishes what the loop decides. For a user: doc/nodes/plant_sim.md.
 """
 
 from __future__ import annotations
@@ -19,24 +17,19 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
 from emps_control.config import node_schema
-from emps_control.nodes import plant_loop
+from emps_control.nodes import parameters, plant_loop
 from emps_control.nodes.acks import unacknowledged
 from emps_control.nodes.lifecycle import ManagedNode
 from emps_control.nodes.messages import listened, readers_key
-from emps_control.nodes.parameters import (
-    PARAMETER_ERRORS,
-    NodeStartError,
-    declare_parameters,
-    node_defaults,
-)
-from emps_control.nodes.plant_loop import LOCKSTEP, PlantLoop
+from emps_control.nodes.parameters import NodeStartError
+from emps_control.nodes.plant_loop import LOCKSTEP, PlantLoop, step_force_within_drive
 from emps_control.nodes.plant_messages import measurement_msg, state_msg, truth_msg
 from emps_control.nodes.process import quiet_on_shutdown, run_node
 from emps_control.nodes.qos import ACK_PACE, LOOP_QOS, LOOP_READ_QOS, SERVICE_QOS, STATE_QOS
 from emps_control.nodes.stall_guard import StallGuard
 from emps_control.nodes.stamps import ns_of, stamp_of
 from emps_plant_sim.params import PARAMETER_NAMES, PlantParamError, PlantParams
-from emps_plant_sim.simulator import PlantSimulator
+from emps_plant_sim.simulator import LoadStep, PlantSimulator
 
 NODE_NAME, CONFIG = "plant_sim", "plant"
 SCHEMA = node_schema(NODE_NAME)
@@ -44,13 +37,6 @@ TRACE_QOS = CLOCK_QOS = LOOP_QOS   # ground_truth, /clock: reliable, a recorder 
 STATE_PERIOD = 0.5      # s wall time between plant_state messages
 AUTOSTART_POLL = 0.05   # s wall time between checks whether the loop is closed
 REOFFER_PERIOD = 0.1    # s wall time between offers of the first sample until it is answered
-STEP_TIME_TOLERANCE = 1e-12  # s, as scenario.load_force_of: the step lands on its sample
-
-
-def _loop_setting(name: str) -> property:
-    """Expose the loop's run-time parameter ``name`` as the node's (set on parameter set)."""
-    return property(lambda node: getattr(node.loop, name),
-                    lambda node, value: setattr(node.loop, name, value))
 
 
 class PlantSimNode(ManagedNode):
@@ -58,8 +44,6 @@ class PlantSimNode(ManagedNode):
 
     configure_errors = (PlantParamError, ValueError)
     startup_error = NodeStartError
-    command_timeout = _loop_setting("command_timeout")
-    drop_fraction = _loop_setting("drop_fraction")
 
     def __init__(self, **kwargs):
         super().__init__(NODE_NAME, **kwargs)
@@ -72,8 +56,8 @@ class PlantSimNode(ManagedNode):
                                   int(get("fault.seed").value))
         except ValueError as exc:
             raise NodeStartError(str(exc)) from None
-        self.step_force = float(get("disturbance.step_force").value)
-        self.step_time = float(get("disturbance.step_time").value)
+        self.load = LoadStep(float(get("disturbance.step_force").value),
+                             float(get("disturbance.step_time").value))
         self._stall_guard = StallGuard(float(get("stall_timeout").value))
         self.sim = self._watchdog = self._ticker = self._autostart_timer = None
         self._active = False
@@ -87,10 +71,7 @@ class PlantSimNode(ManagedNode):
         """Build the simulator at rest at sample 0; create the topics, services, state timer."""
         self.sim = PlantSimulator(self.params)
         self.loop.reset(time.monotonic_ns())
-        # No matched-event callbacks on these writers: with them, a demo bag once stopped
-        # getting ground_truth and /clock at sample 199 of 501 while measurement went on, which
-        # in this code only a matched count of 0 explains (only those two are sent when
-        # listened to); rmw_fastrtps has had matched-event bugs (ros2/rmw_fastrtps#681).
+        # No matched-event callbacks on these writers: see doc/nodes/plant_sim.md, "QoS".
         self._pub_state = self.create_publisher(DiagnosticArray, "plant_state", STATE_QOS)
         self._pub_measurement = self.create_publisher(JointState, "measurement", LOOP_QOS)
         self._pub_truth = self.create_publisher(JointState, "ground_truth", TRACE_QOS)
@@ -116,7 +97,7 @@ class PlantSimNode(ManagedNode):
         self.get_logger().info(
             f"ready: {self.loop.mode}, Ts = {self.params.sample_period:g} s, "
             f"{'autostart' if autostart else 'waiting for ~/start'}, "
-            f"load force {self.step_force:g} N from t = {self.step_time:g} s")
+            f"load force {self.load.force:g} N from t = {self.load.time:g} s")
 
     def deactivate(self) -> None:
         """Stop stepping and command zero torque; activate goes on from this sample."""
@@ -135,14 +116,10 @@ class PlantSimNode(ManagedNode):
 
     # -- loop -------------------------------------------------------------------------------
 
-    def load_force(self, t: float) -> float:
-        """Load force F_l(t) of the disturbance step (N), as ``scenario.load_force_of``."""
-        return self.step_force if t >= self.step_time - STEP_TIME_TOLERANCE else 0.0
-
     def _publish_sample(self, reoffer: bool = False) -> bool:
         """Set F_l(t_k), publish sample k (measurement unless lost, /clock, truth): if sent."""
         sim = self.sim
-        sim.load_force = self.load_force(sim.time)
+        sim.load_force = self.load(sim.time)
         stamp = stamp_of(sim.samples * self.loop.period_ns)
         sent = self.loop.offer(sim.samples, time.monotonic_ns(), reoffer)
         if sent:
@@ -244,11 +221,8 @@ class PlantSimNode(ManagedNode):
     def _pace_on_readers(self) -> None:
         """Wait until every reliable reader has all we sent (see doc/nodes/plant_sim.md)."""
         timeout = float(self.get_parameter("lockstep_timeout").value)
-        for publisher in unacknowledged(self._writers, timeout, self.context):
-            self.get_logger().warning(
-                f"a reader of {publisher.topic_name} has not acknowledged sample "
-                f"{self.sim.samples} within {timeout:g} s: it may lose samples",
-                throttle_duration_sec=5.0)
+        for line in unacknowledged(self._writers, timeout, self.context, self.sim.samples):
+            self.get_logger().warning(line, throttle_duration_sec=5.0)
 
     @quiet_on_shutdown
     def _on_timeout(self) -> None:
@@ -271,35 +245,31 @@ class PlantSimNode(ManagedNode):
     # -- services ---------------------------------------------------------------------------
 
     def _on_start(self, request: Trigger.Request, response: Trigger.Response):
-        response.success = self._active and not self.loop.running
-        if not self._active:
-            response.message = "not active: `ros2 lifecycle set plant_sim activate` first"
-        elif self.loop.running:
-            response.message = (f"already running ({self.loop.mode}) at sample "
-                                f"{self.sim.samples}, t = {self.sim.time:.6f} s")
-        else:
-            if self._autostart_timer is not None:
-                self._autostart_timer.cancel()
-            self._start()
-            response.message = f"started at sample {self.sim.samples} ({self.loop.mode})"
+        refusal = self.loop.start_refusal(self._active, *self._position())
+        response.success = not refusal
+        if refusal:
+            response.message = refusal
+            return response
+        if self._autostart_timer is not None:
+            self._autostart_timer.cancel()
+        self._start()
+        response.message = f"started at sample {self.sim.samples} ({self.loop.mode})"
         return response
+
+    def _position(self) -> tuple[int, float]:
+        return (self.sim.samples, self.sim.time) if self.sim is not None else (0, 0.0)
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response):
         response.success = self.sim is not None
         if self.sim is None:
             response.message = "unconfigured: `ros2 lifecycle set plant_sim configure` first"
             return response
-        c = self.loop.counts
-        before = (f"sample {self.sim.samples}, t = {self.sim.time:.6f} s, {c.lockstep_misses} "
-                  f"lockstep miss(es), {c.deadline_misses} deadline miss(es), "
-                  f"{c.late_commands} late command(s)")
+        response.message = self.loop.reset_text(*self._position())
         self.sim.reset()
         self.loop.reset(time.monotonic_ns())
         self._publish_state()        # the new run id before the run's first sample
         if self.loop.running:
             self._offer_first_sample()
-        response.message = (f"reset to rest at sample 0, t = 0 (clock restarted); was {before}"
-                            f"{'; running' if self.loop.running else '; waiting for ~/start'}")
         self.get_logger().info(response.message)
         return response
 
@@ -325,50 +295,36 @@ class PlantSimNode(ManagedNode):
 
     def _declare_parameters(self) -> PlantParams:
         """Declare the drive's parameters, then the node's, whose ranges follow from the drive."""
-        defaults = node_defaults(CONFIG, SCHEMA, NodeStartError)
-        declare_parameters(self, SCHEMA, {name: defaults[name] for name in PARAMETER_NAMES},
-                           PlantParamError)
+        defaults = parameters.node_defaults(CONFIG, SCHEMA, NodeStartError)
+        drive = {name: defaults.pop(name) for name in PARAMETER_NAMES}
+        parameters.declare_parameters(self, SCHEMA, drive, PlantParamError)
         try:
             params = PlantParams.from_dict({name: self.get_parameter(name).value
                                             for name in PARAMETER_NAMES})
         except PlantParamError as exc:
             raise NodeStartError(str(exc)) from None
-        declare_parameters(self, SCHEMA, {name: value for name, value in defaults.items()
-                                          if name not in PARAMETER_NAMES}, PlantParamError,
-                           step_force_within_drive(params))
+        parameters.declare_parameters(self, SCHEMA, defaults, PlantParamError,
+                                      step_force_within_drive(params))
         return params
 
-    def _on_parameters_set(self, parameters) -> None:
+    def _on_parameters_set(self, changed) -> None:
         """Post-set: apply the run-time parameters the schema (on-set) has accepted."""
-        for parameter in parameters:
+        for parameter in changed:
             if parameter.name == "disturbance.step_force":
-                self.step_force = float(parameter.value)
+                self.load = self.load._replace(force=float(parameter.value))
             elif parameter.name == "disturbance.step_time":
-                self.step_time = float(parameter.value)
+                self.load = self.load._replace(time=float(parameter.value))
             elif parameter.name == "lockstep_timeout" and self._watchdog is not None:
                 self._arm_watchdog(self._watchdog_period(float(parameter.value)))
             elif parameter.name == "command_timeout":
-                self.command_timeout = float(parameter.value)
+                self.loop.command_timeout = float(parameter.value)
             elif parameter.name == "fault.drop_measurement_fraction":
-                self.drop_fraction = float(parameter.value)
-
-
-LOAD_FORCE_FACTOR = 4.0  # |step_force| <= this x (max motor torque / i): "a few times over"
-
-
-def step_force_within_drive(params: PlantParams) -> dict:
-    """Return the range of ``disturbance.step_force``: the drive's (a relation check).
-
-    Up to LOAD_FORCE_FACTOR times what the full motor torque holds: the saturation tests need
-    more than the motor can hold, a million newtons only throw the carriage off the screw.
-    """
-    force = LOAD_FORCE_FACTOR * params.max_load_force
-    return {"disturbance.step_force": (-force, force)}
+                self.loop.drop_fraction = float(parameter.value)
 
 
 def main(args=None) -> int:
     """Run the plant until Ctrl-C, SIGTERM or shutdown; return the exit code."""
-    return run_node(PlantSimNode, NODE_NAME, (NodeStartError, *PARAMETER_ERRORS), args)
+    return run_node(PlantSimNode, NODE_NAME, (NodeStartError, *parameters.PARAMETER_ERRORS), args)
 
 
 if __name__ == "__main__":
