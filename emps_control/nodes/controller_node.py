@@ -25,6 +25,7 @@ from emps_control.friction_model import (
 from emps_control.nodes import friction_switch, parameters
 from emps_control.nodes.controller_loop import ControllerLoop, Outcome
 from emps_control.nodes.lifecycle import ManagedNode
+from emps_control.nodes.matching import ReaderMatch
 from emps_control.nodes.messages import listened, plant_run, status_array
 from emps_control.nodes.parameters import (
     NodeStartError,
@@ -84,6 +85,7 @@ class ControllerNode(ManagedNode):
         self.loop = ControllerLoop(self.controller, period_ns)
         self._pub_command = self.create_publisher(JointState, "command", LOOP_QOS)
         self._pub_state = self.create_publisher(DiagnosticArray, "controller_state", TRACE_QOS)
+        self._first_answer = ReaderMatch(self, (self._pub_command, self._pub_state))
         self.create_subscription(JointState, "measurement", self._on_measurement, LOOP_READ_QOS)
         self.create_subscription(JointTrajectory, "reference", self._on_reference, LOOP_READ_QOS)
         self.create_subscription(DiagnosticArray, "plant_state", self._on_plant_state, STATE_QOS)
@@ -204,8 +206,8 @@ class ControllerNode(ManagedNode):
             logger.warning(line, throttle_duration_sec=1.0)
         for line in outcome.notes:
             logger.info(line)
-        if outcome.command is None:
-            return
+        if outcome.command is None or (outcome.ns == 0 and not self._first_answer.ready()):
+            return      # (sample 0 not answered yet: the plant offers it again)
         stamp = stamp_of(outcome.ns)
         command = JointState(name=["motor"], effort=[outcome.command])
         command.header.stamp = stamp

@@ -17,6 +17,7 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from emps_control.config import load_plant_params, node_schema
+from emps_control.nodes.matching import ReaderMatch
 from emps_control.nodes.messages import plant_run, status_array
 from emps_control.nodes.parameters import (
     PARAMETER_ERRORS,
@@ -87,6 +88,7 @@ class ReferenceNode(Node):
 
         self._pub_reference = self.create_publisher(JointTrajectory, "reference", LOOP_QOS)
         self._pub_state = self.create_publisher(DiagnosticArray, "profile_state", STATE_QOS)
+        self._first_answer = ReaderMatch(self, (self._pub_reference,))
         self.create_subscription(JointState, "measurement", self._on_measurement, LOOP_READ_QOS)
         self.create_subscription(DiagnosticArray, "plant_state", self._on_plant_state, STATE_QOS)
         self.create_service(Trigger, "~/start", self._on_start,
@@ -167,17 +169,14 @@ class ReferenceNode(Node):
             self._publish_state(schedule.last_k)
             return
         if answer.action == REPEAT:
-            # A re-offered sample (the plant's start-up handshake): the same answer again.
-            for out in self._last_msgs:
-                self._pub_reference.publish(out)
+            self._send(k)   # a re-offered sample (the start-up handshake): the same again
             return
         if answer.action == RESET:
             self.get_logger().info(f"new plant run at sample {k} (was {before}): "
                                    "reference back to rest at its start")
             self._publish_state(k)
         self._last_msgs = [self._reference(sample) for sample in answer.samples]
-        for out in self._last_msgs:
-            self._pub_reference.publish(out)
+        self._send(k)
         for event, at in answer.events:
             profile, t = schedule.profile, at * self.sample_period
             if event == STARTED:
@@ -187,6 +186,13 @@ class ReferenceNode(Node):
                 self.get_logger().info(f"profile '{profile.name}' ended at t = {t:.6f} s; "
                                        f"holding {schedule.hold:.9g} m")
             self._publish_state(at)
+
+    def _send(self, k: int) -> None:
+        """Publish the answer to sample k; sample 0 only once every reader is matched."""
+        if k == 0 and not self._first_answer.ready():
+            return          # the plant offers sample 0 again
+        for out in self._last_msgs:
+            self._pub_reference.publish(out)
 
     def _reference(self, sample: Sample) -> JointTrajectory:
         """Return the reference message of one scheduled sample."""
