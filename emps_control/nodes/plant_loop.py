@@ -59,14 +59,14 @@ class Decision:
 class Counts:
     """The counters of ``plant_state``, cumulative since start or reset."""
 
-    lockstep_misses: int = 0
-    deadline_misses: int = 0
-    late_commands: int = 0
-    invalid_commands: int = 0
-    duplicate_commands: int = 0
-    reoffers: int = 0
-    dropped_measurements: int = 0
-    watchdog_trips: int = 0
+    lockstep_misses: int = 0       # lockstep: no command within lockstep_timeout, held
+    deadline_misses: int = 0       # realtime: a tick without the command of its sample
+    late_commands: int = 0         # a command for another sample than the latest
+    invalid_commands: int = 0      # refused by command_problem, the held one kept
+    duplicate_commands: int = 0    # a second answer to the sample just stepped
+    reoffers: int = 0              # sample 0 offered again (start-up handshake)
+    dropped_measurements: int = 0  # fault injection: not published
+    watchdog_trips: int = 0        # zero torque after command_timeout without a command
 
 
 def command_problem(names, efforts, saturation: float) -> tuple[float | None, str]:
