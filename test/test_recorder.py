@@ -310,6 +310,79 @@ def test_a_burst_of_stop_calls_is_answered_in_full(nodes, ros_node, spin_until, 
     assert all(" already finalised: " in r.message for r in answered[1:])
 
 
+def _call(ros_node, spin_until, srv_type, name, request):
+    client = ros_node.create_client(srv_type, name)
+    assert client.wait_for_service(timeout_sec=10), name
+    future = client.call_async(request)
+    assert spin_until(ros_node, future.done, 20), name
+    return future.result()
+
+
+def _set_output_dir(ros_node, spin_until, value: str):
+    from rcl_interfaces.srv import SetParameters
+    from rclpy.parameter import Parameter
+
+    request = SetParameters.Request(parameters=[Parameter("output_dir", value=value)
+                                                .to_parameter_msg()])
+    (result,) = _call(ros_node, spin_until, SetParameters, "/recorder/set_parameters",
+                      request).results
+    return result
+
+
+@pytest.mark.ros
+def test_next_bag_records_on_into_a_new_bag_without_a_loss(nodes, ros_node, spin_until,
+                                                           tmp_path):
+    """``~/next_bag``: the first bag ends with what was sent before it, the next holds the rest.
+
+    The next bag's ``output_dir`` is a runtime parameter, refused while it exists (nothing
+    changed: the bag being written goes on); the cut bag is finalised, complete, without
+    waiting out ``drain_quiet`` (60 s here) once the next samples flow.
+    """
+    from std_srvs.srv import Trigger
+
+    first, second = tmp_path / "first", tmp_path / "second"
+    recorder = _start_recorder(nodes, first, exit_on_stop=False, drain_quiet=60.0,
+                               drain_timeout=120.0)
+    pubs = _publish(ros_node, spin_until, 20)
+    _wait_count(recorder, 40)
+    refused = _set_output_dir(ros_node, spin_until, str(first))
+    assert not refused.successful and "exists already" in refused.reason
+    assert _set_output_dir(ros_node, spin_until, str(second)).successful
+    started = time.monotonic()
+    response = _call(ros_node, spin_until, Trigger, "/recorder/next_bag", Trigger.Request())
+    assert response.success, response.message
+    assert f"recording to {second}" in response.message
+    for i in range(20, 30):
+        pubs[0].publish(_joint_state(i))
+        pubs[1].publish(_trajectory(i))
+    from rclpy.duration import Duration
+
+    for pub in pubs:
+        assert pub.wait_for_all_acked(Duration(seconds=10))
+    assert spin_until(ros_node, lambda: (first / "metadata.yaml").is_file(), 20)
+    assert time.monotonic() - started < 20
+    again = _call(ros_node, spin_until, Trigger, "/recorder/next_bag", Trigger.Request())
+    assert not again.success and "nothing changed" in again.message   # second exists
+    # The stop is drained by a sample sent after it (not by 60 s of quiet); it is not written.
+    client = ros_node.create_client(Trigger, "/recorder/stop")
+    assert client.wait_for_service(timeout_sec=10)
+    future = client.call_async(Trigger.Request())
+    spin_until(ros_node, future.done, 1.0)
+    pubs[0].publish(_joint_state(30))
+    pubs[1].publish(_trajectory(30))
+    assert spin_until(ros_node, future.done, 20)
+    stopped = future.result()
+    assert stopped.success, stopped.message
+    for bag, indices in ((first, range(20)), (second, range(20, 30))):
+        messages = read_bag(bag)
+        assert [m.header.stamp.sec - 100 for _, m in messages["/measurement"]] == list(indices)
+        assert len(messages["/reference"]) == len(indices)
+        custom = yaml.safe_load((bag / "metadata.yaml").read_text())[
+            "rosbag2_bagfile_information"]["custom_data"]
+        assert custom["emps_recorder.complete"] == "true", custom
+    assert recorder.running
+
+
 @pytest.mark.ros
 @pytest.mark.parametrize("case", ["under_proc", "file_in_the_way", "exists"])
 def test_unusable_output_dir_is_a_clear_error_at_start(nodes, tmp_path, case):

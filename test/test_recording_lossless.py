@@ -16,7 +16,7 @@ import time
 import pytest
 
 from emps_control.bag_reader import read_bag
-from emps_control.nodes.recorder_node import TopicTally
+from emps_control.recording import TopicTally, skipped
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
@@ -67,58 +67,115 @@ def _clock_cdr(seq: int) -> bytes:
                                      "rosgraph_msgs/msg/Clock"))
 
 
+class _SystemClock:
+    ros_time_is_active = False
+
+
+def _recording(writer, gaps=None, finalised=None):
+    from emps_control.recording import Recording
+
+    return Recording(writer, _SystemClock(), 0.0, on_error=print,
+                     on_gap=lambda topic, missing, seq, bag: (gaps if gaps is not None
+                                                              else []).append((topic, missing)),
+                     on_finalised=(finalised.append if finalised is not None else print))
+
+
+def _source(subscription):
+    from emps_control.recording import Source
+
+    return Source(subscription, "rosgraph_msgs/msg/Clock", [], None, publishers=1)
+
+
 def test_take_loop_writes_everything_and_counts_each_lost_sample(tmp_path):
     """Sequence numbers 1-3, 6, 7, 10: 6 written, 4 lost, each gap reported at once."""
     from emps_control.bag import BagWriter
-    from emps_control.nodes.recorder_node import TakeLoop
-
-    class SystemClock:
-        ros_time_is_active = False
 
     gaps = []
-    writer = BagWriter(tmp_path / "scripted")
-    writer.add_topic("/clock", "rosgraph_msgs/msg/Clock")
-    loop = TakeLoop(writer, SystemClock(), 0.0, on_error=gaps.append,
-                    on_gap=lambda topic, missing, tally: gaps.append((topic, missing)))
-    loop.add("/clock", _ScriptedSubscription([1, 2, 3, 6, 7, 10]), publishers=1)
-    assert loop.drain(quiet=0.05, timeout=2.0) == []
-    writer.close()
+    recording = _recording(BagWriter(tmp_path / "scripted"), gaps)
+    recording.add("/clock", _source(_ScriptedSubscription([1, 2, 3, 6, 7, 10])))
+    bag = recording.stop(quiet=0.05, timeout=2.0)
+    assert bag.undrained == [] and bag.writer.closed
     assert gaps == [("/clock", 2), ("/clock", 2)]
-    assert loop.tallies["/clock"].report(writer.counts["/clock"], drained=True) == {
+    assert bag.report(recording.sources)["/clock"] == {
         "messages": 6, "lost": 4, "drained": True, "gaps": [[4, 2], [8, 2]]}
     assert [m.clock.sec for _, m in read_bag(tmp_path / "scripted")["/clock"]] == \
         [1, 2, 3, 6, 7, 10]
+    recording.shutdown(0.0, 0.0)
 
 
 def test_samples_sent_after_the_stop_are_not_written(tmp_path):
     """The stop is a cut: a sample stamped later by its writer ends the drain, unwritten."""
     from emps_control.bag import BagWriter
-    from emps_control.nodes.recorder_node import TakeLoop
 
-    class SystemClock:
-        ros_time_is_active = False
-
-    writer = BagWriter(tmp_path / "cut")
-    writer.add_topic("/clock", "rosgraph_msgs/msg/Clock")
-    loop = TakeLoop(writer, SystemClock(), 0.0, on_error=None, on_gap=lambda *a: None)
-    loop.add("/clock", _ScriptedSubscription([1]), publishers=1)
+    recording = _recording(BagWriter(tmp_path / "cut"))
+    recording.add("/clock", _source(_ScriptedSubscription([1])))
     time.sleep(0.1)   # sample 1 taken while recording
-    loop._subscriptions["/clock"] = _ScriptedSubscription([2], source_ns=2**62)
-    assert loop.drain(quiet=60.0, timeout=5.0) == []   # drained by the cut, not by quiet
-    writer.close()
-    tally = loop.tallies["/clock"]
+    recording.sources["/clock"].subscription = _ScriptedSubscription([2], source_ns=2**62)
+    bag = recording.stop(quiet=60.0, timeout=5.0)
+    assert bag.undrained == []       # drained by the cut, not by quiet
+    tally = bag.tallies["/clock"]
     assert tally.past_cut and tally.after_stop == 1
-    assert writer.counts["/clock"] == 1
+    assert bag.writer.counts["/clock"] == 1
+    recording.shutdown(0.0, 0.0)
+
+
+def test_next_bag_splits_at_the_cut_without_a_loss_or_a_wait(tmp_path):
+    """Samples sent before ``next_bag`` go to the old bag, later ones to the new: none twice.
+
+    The old bag is finalised by the thread as soon as a sample sent after the cut arrives
+    (not after ``quiet``, 60 s here); sequence numbers run on across the bags, so a sample
+    lost at the boundary is counted in the new one.
+    """
+    from emps_control.bag import BagWriter
+
+    finalised = []
+    gaps = []
+    recording = _recording(BagWriter(tmp_path / "first"), gaps, finalised)
+    source = _source(_ScriptedSubscription([1, 2]))
+    recording.add("/clock", source)
+    time.sleep(0.1)
+    started = time.monotonic()
+    new, old = recording.next_bag(lambda: BagWriter(tmp_path / "second"), quiet=60.0,
+                                  timeout=30.0)
+    cut = old.cut_ns
+    # sent before the cut but taken after it, then two sent after, one lost between them
+    source.subscription = _ScriptedSubscription([3], source_ns=cut - 1)
+    time.sleep(0.05)
+    source.subscription = _ScriptedSubscription([4, 6], source_ns=cut + 1)
+    assert old.drained.wait(5.0) and time.monotonic() - started < 5.0
+    assert finalised == [old] and old.complete()
+    last = recording.stop(quiet=0.05, timeout=2.0)
+    assert last is new and new.tallies["/clock"].lost == 1 and gaps == [("/clock", 1)]
+    first = [m.clock.sec for _, m in read_bag(tmp_path / "first")["/clock"]]
+    second = [m.clock.sec for _, m in read_bag(tmp_path / "second")["/clock"]]
+    assert (first, second) == ([1, 2, 3], [4, 6])
+    recording.shutdown(0.0, 0.0)
+
+
+def test_next_bag_is_refused_while_the_last_one_drains(tmp_path):
+    """A second ``next_bag`` before the cut bag has drained changes nothing, makes nothing."""
+    from emps_control.bag import BagWriter
+    from emps_control.recording import RecordingError
+
+    recording = _recording(BagWriter(tmp_path / "a"))
+    recording.add("/clock", _source(_ScriptedSubscription([1])))
+    recording.next_bag(lambda: BagWriter(tmp_path / "b"), quiet=60.0, timeout=60.0)
+    with pytest.raises(RecordingError, match="still draining"):
+        recording.next_bag(lambda: BagWriter(tmp_path / "c"), quiet=60.0, timeout=60.0)
+    assert not (tmp_path / "c").exists()
+    assert recording.bag.path == tmp_path / "b"
+    assert len(recording.shutdown(0.0, 0.0)) == 2
 
 
 def test_tally_counts_gaps_restarts_and_skips_shared_topics():
     """A jump is a loss; going back is a new publisher; with two publishers nothing is counted."""
-    tally = TopicTally()
-    assert [tally.count(seq) for seq in (5, 6, 9, 10, 1, 2, 4)] == [0, 0, 2, 0, 0, 0, 1]
-    assert tally.lost == 3
-    assert tally.gaps == [[7, 2], [3, 1]]
-    shared = TopicTally(publishers=2)
-    assert [shared.count(seq) for seq in (1, 5, 2, 9)] == [0, 0, 0, 0]
-    assert shared.lost == 0
-    assert shared.report(4, drained=True) == {"messages": 4, "lost": 0, "drained": True,
-                                              "publishers": 2}
+    last, counted = None, []
+    for seq in (5, 6, 9, 10, 1, 2, 4):
+        counted.append(skipped(last, seq, publishers=1))
+        last = seq
+    assert counted == [0, 0, 2, 0, 0, 0, 1]
+    assert [skipped(a, b, publishers=2) for a, b in ((1, 5), (5, 2), (2, 9))] == [0, 0, 0]
+    tally = TopicTally(publishers=2)
+    tally.lose(7, 2)
+    assert tally.report(4, drained=True) == {"messages": 4, "lost": 2, "drained": True,
+                                             "gaps": [[7, 2]], "publishers": 2}

@@ -31,3 +31,21 @@ STATE_QOS = reliable_qos(1, transient_local=True)    # latched state (plant_stat
 # 11th of a burst of concurrent calls was dropped without an answer. 1000 answers any burst a
 # user can plausibly send (tested with 300 in flight); each request is still served in turn.
 SERVICE_QOS = reliable_qos(1000)
+
+
+def subscription_qos(offers: list, depth: int) -> QoSProfile:
+    """Return a QoS that connects to all offering publishers, as rosbag2 adapts it.
+
+    Reliable / transient-local only if every publisher offers it (else best-effort / volatile,
+    which match everybody). Reliable is keep-all: the reader never drops a sample it has not
+    handed over, and a full one stops acknowledging, which the lockstep plant waits for
+    (``ACK_PACE``). Best effort is keep-last ``depth``: nothing holds its writers back anyway.
+    """
+    reliable = all(o.reliability == ReliabilityPolicy.RELIABLE for o in offers)
+    latched = all(o.durability == DurabilityPolicy.TRANSIENT_LOCAL for o in offers)
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_ALL if reliable else HistoryPolicy.KEEP_LAST,
+        depth=depth,
+        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
+    )
