@@ -6,19 +6,21 @@ as ``--params-file`` and the plant in lockstep, in an isolated ROS graph (own
 ``ROS_DOMAIN_ID``, discovery on localhost). ``launch/emps.launch.py`` starts the same nodes with
 the same overrides on a full ROS install.
 
-Each run (scenario x compensation mode) gets fresh node processes and its own bag
-``<out>/bags/<scenario>_<mode>``. A run: start the nodes (plant with ``autostart`` false),
-wait until every loop topic is matched and the recorder records all topics, call the plant's
-``~/start``, wait until the plant has published the sample after the profile's last one, stop
-the plant, let the controller answer its last measurement, stop the recorder with its
-``~/stop`` service (the bag is finalised) and the other nodes. The metrics come from the bag
-(read back with rosbags): the same arrays ``scenario.metrics`` computes the offline metrics
-from, so a lockstep run reproduces ``emps_evaluate`` of the same scenario and mode. A bag that
-misses a sample of measurement, command, reference, ground_truth or controller_state fails the
-run loudly (exit code 1, the missing samples and counts named; nothing is recorded again): the
-losses seen so far (issue 12) were tails cut off and gaps in the middle of a run, where the
-recorder fell behind the loop or was stopped before it had drained its subscriptions, never
-samples missing at the start.
+The nodes are started once (``demo_run.Graph``); each run (scenario x compensation mode) is
+set up as a ROS user would: ``plant_sim/reset`` (a new run id: controller and reference
+generator start over at sample 0), the recorder's ``output_dir`` and ``~/next_bag`` (one bag
+``<out>/bags/<scenario>_<mode>`` per run), the load-force step, the reference ``profile`` and
+the ``compensation`` as parameter sets, ``controller/reset_friction_model``, the plant activated
+and ``~/start``-ed; the run ends when the plant has published the sample after the profile's
+last one, by deactivating the plant. The first run waits until every loop topic is matched and
+the recorder records all topics. After the last run the recorder's ``~/stop`` finalises the last
+bag and the processes end. The metrics come from the bags (read back with rosbags): the same
+arrays ``scenario.metrics`` computes the offline metrics from, so a lockstep run reproduces
+``emps_evaluate`` of the same scenario and mode. A bag that misses a sample of measurement,
+command, reference, ground_truth or controller_state fails the run loudly (exit code 1, the
+missing samples and counts named; nothing is recorded again): the losses seen so far (issue
+12) were tails cut off and gaps in the middle of a run, where the recorder fell behind the loop
+or was stopped before it had drained its subscriptions, never samples missing at the start.
 
 One more run shows adaptation: ``--adapt-cycles`` back-and-forth reversal motions in a row
 with ``injected`` compensation, adaptation switched on (and off at the end) through the
@@ -44,7 +46,7 @@ from . import compensation, launching
 from . import scenario as offline
 from .demo_driver import DemoError, Driver
 from .demo_plots import write_adaptation_plot
-from .demo_run import Run, log
+from .demo_run import Graph, log
 from .demo_trace import bag_trace, controller_state_series, count_value
 from .evaluate import format_table
 from .reference import StartedProfile
@@ -57,7 +59,7 @@ MIN_RUN_TIMEOUT = 60.0    # s wall time a run may take at least (lockstep is slo
 
 
 class Demo:
-    """Runs, bags, metrics, plots of one ``emps_demo`` invocation."""
+    """Runs, bags, metrics, plots of one ``emps_demo`` invocation, on one graph."""
 
     def __init__(self, args, setup: Setup, driver: Driver, env: dict):
         self.args, self.setup, self.driver, self.env = args, setup, driver, env
@@ -67,6 +69,9 @@ class Demo:
         self.scale = float(setup.controller["disturbance_bandwidth_scale"])
         self.runs: list[dict] = []
         self.traces: dict = {}
+        self.graph: Graph | None = None
+        self.recorded: dict[str, dict] = {}     # run name -> wall times
+        self.codes: dict[str, int] = {}         # node exit codes, at the end of the graph
 
     def _bag_dir(self, name: str) -> pathlib.Path:
         path = self.out / "bags" / name
@@ -78,20 +83,37 @@ class Demo:
     def _timeout(self, duration: float) -> float:
         return max(MIN_RUN_TIMEOUT, 60.0 * duration)
 
-    def _record(self, name: str, scenario: str, mode: str, samples: int, duration: float):
-        """Run the nodes once for ``samples`` samples; return ``(data, info, codes, times)``."""
+    def _begin(self, group, name: str, scenario: str, mode: str, **kwargs) -> float:
+        """Set the graph up for run ``name`` (started with the first run); its start time."""
         bag_dir = self._bag_dir(name)
         started = time.monotonic()
-        with launching.node_group(env=self.env, log_dir=self.out / "logs" / name) as group:
-            run = Run(group, self.driver, name, scenario, mode, bag_dir)
-            codes, ready, looped = run.record(samples, self.period_ns, self._timeout(duration))
-        data, info = bag_trace(bag_dir, samples, self.period)
-        times = {"start": round(ready - started, 3), "loop": round(looped - ready, 3),
-                 "total": round(time.monotonic() - started, 3)}
-        return data, info, codes, times
+        if self.graph is None:
+            self.graph = Graph(group, self.driver, bag_dir)
+        ready = self.graph.begin(name, scenario, mode, bag_dir, **kwargs)
+        self.recorded[name] = {"start": round(ready - started, 3)}
+        return ready
+
+    def record(self, group, scenario: str, mode: str, label: str) -> None:
+        """Run one scenario in one mode on the graph into its own bag."""
+        name = f"{scenario}_{mode}"
+        profile = self.setup.profile(scenario)
+        samples = int(round(profile.duration / self.period)) + 1
+        ready = self._begin(group, name, scenario, mode)
+        looped = self.graph.loop(samples, self.period_ns, self._timeout(profile.duration))
+        self.graph.pause()
+        times = self.recorded[name]
+        times.update(loop=round(looped - ready, 3), total=round(time.monotonic() - ready, 3)
+                     + times["start"])
+        log(f"{label} {scenario} {mode}: {samples} samples in {times['loop']:.1f} s "
+            f"(set up in {times['start']:.1f} s)")
+
+    def _record(self, name: str, scenario: str, mode: str, samples: int, duration: float):
+        """Read run ``name``'s bag back; return ``(data, info, codes, times)``."""
+        data, info = bag_trace(self.out / "bags" / name, samples, self.period)
+        return data, info, self.codes, self.recorded[name]
 
     def scenario_run(self, scenario: str, mode: str, label: str) -> dict:
-        """One scenario in one mode on fresh nodes; returns the run's JSON entry.
+        """Return the JSON entry of a recorded run, from its bag.
 
         A bag that misses a sample is an error (DemoError naming the samples), not recorded
         again: the metrics would not be the run's.
@@ -104,10 +126,10 @@ class Demo:
         if not info["complete"]:
             raise DemoError(f"{name}: the bag {bag_dir} misses samples of 0..{samples - 1} "
                             f"(first missing per topic: {info['missing']}; message counts "
-                            f"{info['counts']}); node logs in {self.out / 'logs' / name}")
+                            f"{info['counts']}); node logs in {self.out / 'logs'}")
         bad = {node: code for node, code in codes.items() if code != 0}
         if bad:
-            log(f"{name}: nodes exited with {bad} (logs in {self.out / 'logs' / name})")
+            log(f"{name}: nodes exited with {bad} (logs in {self.out / 'logs'})")
         result = {
             "scenario": scenario, "mode": mode, "disturbance_bandwidth_scale": self.scale,
             "sample_period_s": self.period, "adapt_cycles": 0,
@@ -122,42 +144,43 @@ class Demo:
         self.traces[(scenario, mode, self.scale)] = (profile, data)
         misses = result["lockstep_misses"]
         log(f"{label} {scenario} {mode}: peak {result['metrics']['peak_error_um']:.2f} um, "
-             f"{samples} samples in {result['wall_time_s']['loop']:.1f} s "
-             f"(start {result['wall_time_s']['start']:.1f} s), lockstep misses {misses}, "
-             f"bag {bag_dir}")
+            f"lockstep misses {misses}, bag {bag_dir}")
         if misses:
             log(f"warning: {name} had {misses} lockstep miss(es): not sample-exact")
         return result
 
-    def adaptation_run(self, cycles: int) -> dict:
+    def adaptation_record(self, group, cycles: int) -> list[dict]:
         """``cycles`` reversal motions in a row, adaptation on via ``~/set_adapt``."""
         name = f"{ADAPT_RUN}_{ADAPT_MODE}"
         profile = self.setup.profile("reversal")
-        bag_dir = self._bag_dir(name)
-        started = time.monotonic()
-        per_cycle = []
-        with launching.node_group(env=self.env, log_dir=self.out / "logs" / name) as group:
-            run = Run(group, self.driver, name, "reversal", ADAPT_MODE, bag_dir,
-                      extra={"reference_generator": {"autostart": False}})
-            run.wait_ready()
-            message = self.driver.set_bool("/controller/set_adapt", True)
-            log(f"{name}: set_adapt true: {message}")
-            self.driver.trigger("/plant_sim/start")
-            timeout = self._timeout(profile.duration)
-            for cycle in range(1, cycles + 1):
-                self.driver.trigger("/reference_generator/start")
-                run.wait_profile("running", timeout)
-                start = self.driver.profile_start_time
-                run.wait_profile("done", timeout)
-                end = self.driver.last_stamp_ns * 1e-9
-                per_cycle.append({"cycle": cycle, "start_time_s": start, "end_time_s": end})
-                log(f"{name}: cycle {cycle}/{cycles} done at t = {end:.3f} s")
-            message = self.driver.set_bool("/controller/set_adapt", False)
-            log(f"{name}: set_adapt false: {message}")
-            # A few samples with adaptation off, so the bag shows the switch.
-            k = self.driver.last_stamp_ns // self.period_ns
-            run.wait_sample(k + 50, self.period_ns, timeout)
-            run.finish()
+        ready = self._begin(group, name, "reversal", ADAPT_MODE, reference_autostart=False)
+        graph, per_cycle = self.graph, []
+        message = self.driver.set_bool("/controller/set_adapt", True)
+        log(f"{name}: set_adapt true: {message}")
+        self.driver.trigger("/plant_sim/start")
+        timeout = self._timeout(profile.duration)
+        for cycle in range(1, cycles + 1):
+            self.driver.trigger("/reference_generator/start")
+            graph.wait_profile("running", timeout)
+            start = self.driver.profile_start_time
+            graph.wait_profile("done", timeout)
+            end = self.driver.last_stamp_ns * 1e-9
+            per_cycle.append({"cycle": cycle, "start_time_s": start, "end_time_s": end})
+            log(f"{name}: cycle {cycle}/{cycles} done at t = {end:.3f} s")
+        message = self.driver.set_bool("/controller/set_adapt", False)
+        log(f"{name}: set_adapt false: {message}")
+        # A few samples with adaptation off, so the bag shows the switch.
+        k = self.driver.last_stamp_ns // self.period_ns
+        graph.wait_sample(k + 50, self.period_ns, timeout)
+        graph.pause()
+        self.recorded[name]["total"] = round(time.monotonic() - ready, 3)
+        return per_cycle
+
+    def adaptation_run(self, per_cycle: list[dict]) -> dict:
+        """Return the adaptation entry from its bag, beside the same cycles run offline."""
+        name = f"{ADAPT_RUN}_{ADAPT_MODE}"
+        profile = self.setup.profile("reversal")
+        bag_dir = self.out / "bags" / name
         series = controller_state_series(bag_dir)
         for entry in per_cycle:
             before = series["time"] <= entry["end_time_s"] + 1e-9
@@ -172,17 +195,29 @@ class Demo:
         learner.friction_model.adapt = True
         starts = [entry["start_time_s"] for entry in per_cycle]
         offline.run(self.setup.plant, learner, StartedProfile(profile, starts),
-                     duration=per_cycle[-1]["end_time_s"])
-        result = {"mode": ADAPT_MODE, "cycles": cycles, "bag": str(bag_dir),
+                    duration=per_cycle[-1]["end_time_s"])
+        result = {"mode": ADAPT_MODE, "cycles": len(per_cycle), "bag": str(bag_dir),
                   "initial_ms_pos_nm": initial[0], "initial_ms_neg_nm": initial[1],
                   "per_cycle": per_cycle,
                   "offline_ms_pos_nm": learner.friction_model.ms_pos,
                   "offline_ms_neg_nm": learner.friction_model.ms_neg,
                   "adapt_switched_off": bool(series["adapt"].size and series["adapt"][-1] == 0.0
                                              and series["adapt"].max() == 1.0),
-                  "wall_time_s": round(time.monotonic() - started, 3)}
+                  "wall_time_s": self.recorded[name]["total"]}
         self.adaptation_series = series
         return result
+
+    def record_all(self, combos: list, cycles: int) -> list[dict] | None:
+        """Every run on one graph; the bags finalised and the nodes stopped at the end."""
+        per_cycle = None
+        with launching.node_group(env=self.env, log_dir=self.out / "logs") as group:
+            for index, (scenario, mode) in enumerate(combos, 1):
+                self.record(group, scenario, mode, f"[{index}/{len(combos)}]")
+            if cycles:
+                per_cycle = self.adaptation_record(group, cycles)
+            if self.graph is not None:
+                self.codes = self.graph.end()
+        return per_cycle
 
 
 def _choices(parser, values, allowed, what):
@@ -241,9 +276,10 @@ def main(argv=None) -> int:
         driver = Driver(domain)
         demo = Demo(args, setup, driver, env)
         combos = [(sc, m) for sc in scenarios for m in modes]
+        per_cycle = demo.record_all(combos, args.adapt_cycles)
         for index, (scenario, mode) in enumerate(combos, 1):
             demo.runs.append(demo.scenario_run(scenario, mode, f"[{index}/{len(combos)}]"))
-        adaptation = demo.adaptation_run(args.adapt_cycles) if args.adapt_cycles else None
+        adaptation = demo.adaptation_run(per_cycle) if per_cycle else None
         print(format_table(demo.runs))
         written = []
         if adaptation:

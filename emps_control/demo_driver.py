@@ -32,6 +32,7 @@ class Driver:
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self.last_stamp_ns = -1
+        self._await_reset = False
         self.node.create_subscription(JointState, "measurement", self._on_measurement,
                                       LOOP_READ_QOS)
         from diagnostic_msgs.msg import DiagnosticArray
@@ -53,7 +54,16 @@ class Driver:
             self.profile_start_time = float(values["start_time"])
 
     def _on_measurement(self, msg) -> None:
-        self.last_stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        if self._await_reset and stamp != 0:
+            return      # the last run's tail, still on its way
+        self._await_reset = False
+        self.last_stamp_ns = stamp
+
+    def new_run(self) -> None:
+        """Forget the last run's samples: follow the measurements from sample 0 on."""
+        self.last_stamp_ns = -1
+        self._await_reset = True
 
     def spin(self, seconds: float = 0.05) -> None:
         """Process callbacks for about ``seconds``."""
@@ -84,15 +94,29 @@ class Driver:
             self.executor.spin_once(timeout_sec=0.02)
         return future.result()
 
-    def deactivate(self, node: str) -> None:
-        """Deactivate a lifecycle node (``<node>/change_state``); raise DemoError if refused."""
+    def deactivate(self, node: str, activate: bool = False) -> None:
+        """Deactivate (or activate) a lifecycle node; raise DemoError if refused."""
         from lifecycle_msgs.msg import Transition
         from lifecycle_msgs.srv import ChangeState
 
         request = ChangeState.Request()
-        request.transition.id = Transition.TRANSITION_DEACTIVATE
+        request.transition.id = (Transition.TRANSITION_ACTIVATE if activate
+                                 else Transition.TRANSITION_DEACTIVATE)
         if not self.call(ChangeState, f"{node}/change_state", request).success:
-            raise DemoError(f"{node}: deactivate refused")
+            raise DemoError(f"{node}: {'activate' if activate else 'deactivate'} refused")
+
+    def set_parameters(self, node: str, values: dict) -> None:
+        """Set parameters of ``node`` as ``ros2 param set`` does; raise DemoError if refused."""
+        from rcl_interfaces.srv import SetParameters
+        from rclpy.parameter import Parameter
+
+        request = SetParameters.Request(parameters=[
+            Parameter(name, value=value).to_parameter_msg() for name, value in values.items()])
+        results = self.call(SetParameters, f"{node}/set_parameters", request).results
+        refused = [f"{name}: {result.reason}" for name, result in zip(values, results)
+                   if not result.successful]
+        if refused:
+            raise DemoError(f"{node} refused {'; '.join(refused)}")
 
     def trigger(self, name: str) -> str:
         """Call a std_srvs/Trigger service; raise DemoError if it reports failure."""

@@ -84,6 +84,7 @@ class Run:
         overrides = node_overrides(scenario, mode, bag_dir)
         for node, params in (extra or {}).items():
             overrides[node].update(params)
+        self.exit_on_stop = overrides["recorder"].get("exit_on_stop", True)
         for node in NODE_NAMES:   # the recorder last: it waits for the others' publishers
             self.processes[node] = group.start(node, node_arguments(node, overrides[node]),
                                                name=f"{name}.{node}")
@@ -151,10 +152,14 @@ class Run:
         """
         self.wait_ready()
         ready = time.monotonic()
+        looped = self.loop(samples, period_ns, timeout)
+        return self.finish(), ready, looped
+
+    def loop(self, samples: int, period_ns: int, timeout: float) -> float:
+        """Start the plant, wait for sample ``samples``; return the monotonic time then."""
         self.driver.trigger("/plant_sim/start")
         self.wait_sample(samples, period_ns, timeout)
-        looped = time.monotonic()
-        return self.finish(), ready, looped
+        return time.monotonic()
 
     def finish(self) -> dict[str, int]:
         """Pause the plant, finalise the bag, then stop the processes.
@@ -165,11 +170,15 @@ class Run:
         lost the last 75 samples that way once.
         """
         self.driver.deactivate("/plant_sim")
+        return self.end()
+
+    def end(self) -> dict[str, int]:
+        """Finalise the bag with the recorder's ``~/stop``, then stop the processes."""
         codes: dict[str, int] = {}
         recorder = self.processes["recorder"]
         try:
             self.driver.trigger("/recorder/stop")
-            code = recorder.wait(10.0)
+            code = recorder.wait(10.0) if self.exit_on_stop else None
         except DemoError as exc:
             log(f"{self.name}: {exc}; stopping the recorder with SIGINT")
             code = None
@@ -183,3 +192,51 @@ class Run:
         for node, thread in stoppers.items():
             thread.join()
         return codes
+
+
+class Graph(Run):
+    """The four nodes started once for all runs, each run set up with parameters and services.
+
+    A run after the first: ``plant_sim/reset`` (a new run id on ``plant_state``: controller and
+    reference generator start over at its sample 0, as fresh nodes would), the recorder's
+    ``output_dir`` set and ``~/next_bag`` (the last run's bag is cut and finalised once drained,
+    this run's starts), the scenario (plant's load-force step, reference profile) and the
+    compensation set as parameters, ``M_S+-`` back to their initial values
+    (``~/reset_friction_model``), the plant activated and started; it ends deactivated. The
+    reset comes before the cut, so a bag's ``plant_state`` is its own run's but for the next
+    run's first announcement at its end. The first run uses the fresh nodes and the first bag.
+    """
+
+    def __init__(self, group: launching.NodeGroup, driver: Driver, first_bag: pathlib.Path):
+        super().__init__(group, driver, "graph", "reversal", "none", first_bag,
+                         extra={"recorder": {"exit_on_stop": False}})
+        self.started = 0
+
+    def begin(self, name: str, scenario: str, mode: str, bag_dir: pathlib.Path,
+              reference_autostart: bool = True) -> float:
+        """Set up run ``name`` (see the class); return the monotonic time it was ready."""
+        self.name, driver = name, self.driver
+        if self.started:
+            driver.trigger("/plant_sim/reset")
+            driver.set_parameters("/recorder", {"output_dir": str(bag_dir)})
+            driver.trigger("/recorder/next_bag")
+        else:
+            self.wait_ready()
+        overrides = node_overrides(scenario, mode)
+        driver.set_parameters("/plant_sim", {key: value for key, value in
+                                             overrides["plant_sim"].items()
+                                             if key.startswith("disturbance.")})
+        driver.set_parameters("/reference_generator", {
+            "profile": overrides["reference_generator"]["profile"],
+            "autostart": reference_autostart})
+        driver.set_parameters("/controller", {"compensation": mode})
+        driver.trigger("/controller/reset_friction_model")
+        driver.new_run()
+        if self.started:
+            driver.deactivate("/plant_sim", activate=True)
+        self.started += 1
+        return time.monotonic()
+
+    def pause(self) -> None:
+        """End a run: the plant steps no more (its writers stay, the recorder drains them)."""
+        self.driver.deactivate("/plant_sim")

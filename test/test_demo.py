@@ -245,6 +245,16 @@ def test_adaptation_converges_via_set_adapt(demo_run):
     assert len(set(series["ms_pos"][tail])) == 1 and len(set(series["ms_neg"][tail])) == 1
 
 
+def test_one_graph_serves_every_run(demo_run):
+    """Each node was started once for all runs (one log each), each run has its own bag."""
+    result = _result(demo_run)
+    logs = sorted(p.name for p in (demo_run["out"] / "logs").glob("*.log"))
+    assert logs == sorted(f"graph.{node}.log" for node in NODE_NAMES)
+    bags = {pathlib.Path(run["bag"]) for run in result["runs"]}
+    bags.add(pathlib.Path(result["adaptation"]["bag"]))
+    assert len(bags) == len(SCENARIOS) + 1
+
+
 def test_no_process_left_behind(demo_run):
     """No node of the demo's graph (or mentioning its output folder) outlives it."""
     _result(demo_run)
