@@ -179,3 +179,30 @@ def test_tally_counts_gaps_restarts_and_skips_shared_topics():
     tally.lose(7, 2)
     assert tally.report(4, drained=True) == {"messages": 4, "lost": 2, "drained": True,
                                              "gaps": [[7, 2]], "publishers": 2}
+
+
+def test_a_bag_opened_during_a_pass_gets_the_samples_sent_after_it(tmp_path):
+    """The take thread looked the bags up, then ``next_bag`` cut: a later sample is the new one's.
+
+    Scripted race: the subscription calls ``next_bag`` from inside the take (the pass has
+    already looked up the bags), then hands out a sample sent after the cut. It must be
+    written to the new bag, not dropped as sent after the old one's cut.
+    """
+    from emps_control.bag import BagWriter
+
+    recording = _recording(BagWriter(tmp_path / "old"))
+
+    class Racing(_ScriptedSubscription):
+        def take_message(self, msg_type, raw):
+            if not self._queue:
+                return None
+            recording.next_bag(lambda: BagWriter(tmp_path / "new"), quiet=0.05, timeout=2.0)
+            data, info = self._queue.pop(0)
+            return data, {**info, "source_timestamp": time.time_ns()}
+
+    recording.add("/clock", _source(Racing([7])))
+    time.sleep(0.2)     # taken, the bag changed
+    assert recording.stop(quiet=0.05, timeout=2.0).path == tmp_path / "new"
+    recording.shutdown(0.0, 0.0)
+    assert read_bag(tmp_path / "old")["/clock"] == []
+    assert [m.clock.sec for _, m in read_bag(tmp_path / "new")["/clock"]] == [7]
