@@ -47,4 +47,16 @@
       <useBuiltinTransports>false</useBuiltinTransports>
     </rtps>
   </participant>
+  <!-- Every writer's heartbeat every 20 ms (Fast DDS default: 3 s). A reliable reader
+       acknowledges when a heartbeat asks, and the lockstep plant waits every 500 samples
+       until its readers have acknowledged all it sent (ACK_PACE): with 3 s each wait ran into
+       its 1 s limit: 2/3 of emps_demo's wall time (README, "make demo"). -->
+  <data_writer profile_name="emps_writer" is_default_profile="true">
+    <times>
+      <heartbeatPeriod>
+        <sec>0</sec>
+        <nanosec>20000000</nanosec>
+      </heartbeatPeriod>
+    </times>
+  </data_writer>
 </profiles>
