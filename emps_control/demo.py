@@ -203,7 +203,12 @@ class Demo:
                   "offline_ms_neg_nm": learner.friction_model.ms_neg,
                   "adapt_switched_off": bool(series["adapt"].size and series["adapt"][-1] == 0.0
                                              and series["adapt"].max() == 1.0),
+                  "lockstep_misses": count_value(bag_trace(bag_dir, 1, self.period)[1]
+                                                 ["plant_state"], "lockstep_misses"),
                   "wall_time_s": self.recorded[name]["total"]}
+        if result["lockstep_misses"]:
+            log(f"warning: {name} had {result['lockstep_misses']} lockstep miss(es): "
+                "not sample-exact, the offline comparison does not hold")
         self.adaptation_series = series
         return result
 
