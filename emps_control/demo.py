@@ -100,7 +100,7 @@ class Demo:
         samples = int(round(profile.duration / self.period)) + 1
         ready = self._begin(group, name, scenario, mode)
         looped = self.graph.loop(samples, self.period_ns, self._timeout(profile.duration))
-        self.graph.pause()
+        self.graph.pause(self.period_ns)
         times = self.recorded[name]
         times.update(loop=round(looped - ready, 3), total=round(time.monotonic() - ready, 3)
                      + times["start"])
@@ -172,7 +172,7 @@ class Demo:
         # A few samples with adaptation off, so the bag shows the switch.
         k = self.driver.last_stamp_ns // self.period_ns
         graph.wait_sample(k + 50, self.period_ns, timeout)
-        graph.pause()
+        graph.pause(self.period_ns)
         self.recorded[name]["total"] = round(time.monotonic() - ready, 3)
         return per_cycle
 

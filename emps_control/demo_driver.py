@@ -35,6 +35,11 @@ class Driver:
         self._await_reset = False
         self.node.create_subscription(JointState, "measurement", self._on_measurement,
                                       LOOP_READ_QOS)
+        self.last_command_ns = -1
+        self.node.create_subscription(
+            JointState, "command",
+            lambda msg: setattr(self, "last_command_ns", msg.header.stamp.sec * 1_000_000_000
+                                + msg.header.stamp.nanosec), LOOP_READ_QOS)
         from diagnostic_msgs.msg import DiagnosticArray
 
         self.profile_state = ""

@@ -237,6 +237,20 @@ class Graph(Run):
         self.started += 1
         return time.monotonic()
 
-    def pause(self) -> None:
-        """End a run: the plant steps no more (its writers stay, the recorder drains them)."""
+    def pause(self, period_ns: int, timeout: float = 2.0) -> None:
+        """End a run: the plant steps no more (its writers stay, the recorder drains them).
+
+        The controller's answer to the plant's last sample is on its way then; it is waited for
+        (seen here), so that the plant counts it as a late command of this run, not of the next
+        one after its reset.
+        """
         self.driver.deactivate("/plant_sim")
+        deadline = time.monotonic() + timeout
+        driver = self.driver
+        while time.monotonic() < deadline:
+            state = driver.plant_state
+            if state.get("running") == "false" and "samples" in state \
+                    and driver.last_command_ns >= int(state["samples"]) * period_ns:
+                return
+            driver.spin(0.01)
+        log(f"{self.name}: the plant's last sample had no answer within {timeout:g} s")

@@ -231,6 +231,7 @@ def test_adaptation_converges_via_set_adapt(demo_run):
     adaptation = result["adaptation"]
     assert adaptation["cycles"] == ADAPT_CYCLES
     assert adaptation["adapt_switched_off"]
+    assert adaptation["lockstep_misses"] == 0     # else the offline comparison cannot hold
     assert len(adaptation["per_cycle"]) == ADAPT_CYCLES
     last = adaptation["per_cycle"][-1]
     assert last["ms_pos_nm"] != pytest.approx(adaptation["initial_ms_pos_nm"], rel=0.02)
