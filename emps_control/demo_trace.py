@@ -130,23 +130,29 @@ def bag_trace(path, samples: int, period: float) -> tuple[dict, dict]:
     data["error"] = data["ref_position"] - data["measured_position"]
     plant_state = bag.get("/plant_state")
     info = {"counts": {topic.lstrip("/"): series.count for topic, series in bag.items()},
-            "plant_state": _own_run_state(plant_state),
+            "plant_state": _run_end_state(plant_state),
             "missing": {topic: ks for topic, ks in missing.items() if ks},
             "complete": not any(missing.values())}
     return data, info
 
 
-def _own_run_state(plant_state) -> dict:
-    """Return the bag's last ``plant_state`` of its own run (the first one's ``run``).
+def _run_end_state(plant_state) -> dict:
+    """Return the bag's ``plant_state`` as its run ended (the last one if the plant never ran).
 
-    On one graph the next run's reset is announced before the bag is cut (see
-    ``demo_run.Graph``), so a bag may end with the next run's first ``plant_state``.
+    That is the state the plant published when it was deactivated: the first not running after
+    one running. Later ones count the controller's answer to the plant's last sample, which
+    arrives after the deactivation, as a late command, and on one graph the bag may end with
+    the next run's reset (``demo_run.Graph``).
     """
     if not plant_state or not len(plant_state):
         return {}
-    states = plant_state["values"]
-    own = [values for values in states if values.get("run") == states[0].get("run")]
-    return own[-1]
+    ran = False
+    for values in plant_state["values"]:
+        if values.get("running") == "true":
+            ran = True
+        elif ran:
+            return values
+    return plant_state["values"][-1]
 
 
 def controller_state_series(path) -> dict[str, np.ndarray]:

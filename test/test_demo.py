@@ -32,6 +32,7 @@ METRIC_KEYS = ("peak_error_um", "iae_um_ms", "rms_error_um", "settle_time_ms", "
                "final_error_um", "max_abs_u_servo_v")
 SCENARIOS = ("reversal", "disturbance")
 MODE = "injected"
+MODES = (MODE, "linear")    # two: the compensation is switched between runs on one graph
 ADAPT_CYCLES = 2
 
 
@@ -92,7 +93,9 @@ def demo_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("demo") / "out"
     json_path = out.parent / "demo.json"
     domain = _domain_id()
-    args = ["--mode", MODE, "--json", str(json_path), "--adapt-cycles", str(ADAPT_CYCLES)]
+    args = ["--json", str(json_path), "--adapt-cycles", str(ADAPT_CYCLES)]
+    for mode in MODES:
+        args += ["--mode", mode]
     for scenario in SCENARIOS:
         args += ["--scenario", scenario]
     started = time.monotonic()
@@ -127,7 +130,8 @@ def test_exits_0_and_prints_the_table(demo_run):
     assert demo_run["code"] == 0, demo_run["stderr"][-5000:]
     assert "peak_error_um" in demo_run["stdout"]
     for scenario in SCENARIOS:
-        assert f"{scenario} {MODE}" in demo_run["stderr"]
+        for mode in MODES:
+            assert f"{scenario} {mode}" in demo_run["stderr"]
     assert "set_adapt" in demo_run["stderr"]
     print(f"demo wall time {demo_run['elapsed']:.1f} s")
 
@@ -137,7 +141,7 @@ def test_json_has_the_emps_evaluate_schema(demo_run):
     result = _result(demo_run)
     assert isinstance(result["plant"], dict) and result["plant"]
     runs = result["runs"]
-    assert [(r["scenario"], r["mode"]) for r in runs] == [(s, MODE) for s in SCENARIOS]
+    assert [(r["scenario"], r["mode"]) for r in runs] == [(s, m) for s in SCENARIOS for m in MODES]
     for run in runs:
         assert isinstance(run["disturbance_bandwidth_scale"], float)
         assert set(METRIC_KEYS) <= set(run["metrics"])
@@ -151,7 +155,7 @@ def test_bags_hold_every_sample(demo_run):
     """Each run's bag reads with rosbags: all topics, every sample of the run on each."""
     result = _result(demo_run)
     for run in result["runs"]:
-        bag = demo_run["out"] / "bags" / f"{run['scenario']}_{MODE}"
+        bag = demo_run["out"] / "bags" / f"{run['scenario']}_{run['mode']}"
         assert pathlib.Path(run["bag"]) == bag
         assert read_metadata(bag)["message_count"] > 0
         messages = read_bag(bag)
@@ -167,14 +171,15 @@ def test_bags_hold_every_sample(demo_run):
         run_stamps = [k * period_ns for k in range(samples)]
         # Every sample of the run once and in order on each loop topic: measurement = reference
         # = command = ground truth = controller state = the run's number of samples. Only the
-        # start-up handshake repeats one: the plant offers sample 0 again every 0.1 s until it
-        # is answered, and the lossless recorder keeps each offer.
+        # start-up handshake repeats: the plant offers sample 0 again every 0.1 s until it is
+        # answered, each answered the same way (the reference generator with samples 0 and 1),
+        # and the lossless recorder keeps each offer.
         for topic in ("/measurement", "/reference", "/command", "/ground_truth",
                       "/controller_state"):
             inside = [s for s in stamps(topic) if s < samples * period_ns]
-            while len(inside) > 1 and inside[0] == inside[1] == 0:
-                inside.pop(0)
-            assert inside == run_stamps, (topic, len(inside), samples)
+            last_offer = max((i for i, s in enumerate(inside) if s == 0), default=0)
+            assert set(inside[:last_offer]) <= {0, period_ns}, (topic, inside[:last_offer])
+            assert inside[last_offer:] == run_stamps, (topic, len(inside), samples)
         # The start-up offers: the plant had matched the recorder before it was started, so
         # the bag has every offer of sample 0 (ground truth goes with each), and the controller
         # can have answered only offers it received.
@@ -200,7 +205,7 @@ def test_metrics_equal_the_offline_evaluation(demo_run):
     result = _result(demo_run)
     setup = Setup.load()
     scale = result["runs"][0]["disturbance_bandwidth_scale"]
-    offline, _ = evaluate(setup, list(SCENARIOS), [MODE], [scale])
+    offline, _ = evaluate(setup, list(SCENARIOS), list(MODES), [scale])
     for ros, ref in zip(result["runs"], offline):
         assert (ros["scenario"], ros["mode"]) == (ref["scenario"], ref["mode"])
         for key in METRIC_KEYS:
@@ -209,7 +214,7 @@ def test_metrics_equal_the_offline_evaluation(demo_run):
                 assert ros["metrics"][key] is None, key
             else:
                 assert ros["metrics"][key] == pytest.approx(expected, rel=0.01, abs=1e-3), \
-                    (ros["scenario"], key)
+                    (ros["scenario"], ros["mode"], key)
 
 
 def test_plots_are_written(demo_run):
@@ -253,7 +258,7 @@ def test_one_graph_serves_every_run(demo_run):
     assert logs == sorted(f"graph.{node}.log" for node in NODE_NAMES)
     bags = {pathlib.Path(run["bag"]) for run in result["runs"]}
     bags.add(pathlib.Path(result["adaptation"]["bag"]))
-    assert len(bags) == len(SCENARIOS) + 1
+    assert len(bags) == len(SCENARIOS) * len(MODES) + 1
 
 
 def test_no_process_left_behind(demo_run):
