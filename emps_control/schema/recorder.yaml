@@ -4,8 +4,8 @@ recorder:
   topics: {type: string_array, read_only: true,
     description: "Topics to record. Relative names resolve in the node's namespace and remaps apply; each type is discovered from the topic's publishers (-)",
     validation: {not_empty<>: []}}
-  output_dir: {type: string, read_only: true,
-    description: "Bag directory to create; must not exist. Empty: bags/<YYYY_MM_DD-HH_MM_SS> in the working directory (path)"}
+  output_dir: {type: string, read_only: false,
+    description: "Bag directory to create; must not exist. Empty: bags/<YYYY_MM_DD-HH_MM_SS> in the working directory. Changeable: ~/next_bag records into it (path)"}
   discovery_timeout: {type: double, read_only: true,
     description: "Time to wait for the publishers of all topics before warning about the missing ones; a topic whose publisher appears later is still recorded (s)",
     validation: {bounds<>: [0.0, 3600.0]}}
