@@ -47,18 +47,13 @@ class Observer:
     """A node in this process that keeps the plant's state and the measurement gaps."""
 
     def __init__(self, domain_id: int):
-        import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
-        from rclpy.executors import SingleThreadedExecutor
-        from rclpy.signals import SignalHandlerOptions
         from sensor_msgs.msg import JointState
 
+        from emps_control.nodes.process import client_node
         from emps_control.nodes.qos import reliable_qos
 
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context, domain_id=domain_id,
-                   signal_handler_options=SignalHandlerOptions.NO)
-        self.node = rclpy.create_node("kill_stress", context=self.context)
+        self.context, self.node, self.executor = client_node("kill_stress", domain_id)
         latched = reliable_qos(10, transient_local=True)
         self.lock = threading.Lock()
         self.state: dict = {}
@@ -68,8 +63,6 @@ class Observer:
         self.node.create_subscription(DiagnosticArray, "plant_state", self._on_state, latched)
         self.node.create_subscription(JointState, "measurement", self._on_measurement,
                                       reliable_qos(100))
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
         self.thread = threading.Thread(target=self._spin, daemon=True)
         self.thread.start()
 
@@ -221,7 +214,10 @@ def main(argv=None) -> int:
             controller = start(group, "controller", [], f"controller_{index}")
             if not controller.wait_for_log(r"\]: ready", READY):
                 raise RuntimeError(controller.log_text())
-            in_control = observer.wait(lambda s: s.get("watchdog_tripped") == "false", 20.0)
+            # In control: the watchdog is not tripped, and the clock runs (the first
+            # controller closes the loop by answering sample 0 of the start-up handshake).
+            in_control = observer.wait(lambda s: s.get("watchdog_tripped") == "false"
+                                       and int(s.get("samples", 0)) > 0, 20.0)
             time.sleep(random.uniform(0.2, 1.0))
             state = observer.plant()
             if not in_control or state.get("watchdog_tripped") != "false":

@@ -41,16 +41,11 @@ class Caller:
 
     def __init__(self, domain_id: int):
         import rclpy
-        from rclpy.executors import SingleThreadedExecutor
-        from rclpy.signals import SignalHandlerOptions
+
+        from emps_control.nodes.process import client_node
 
         self._rclpy = rclpy
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context, domain_id=domain_id,
-                   signal_handler_options=SignalHandlerOptions.NO)
-        self.node = rclpy.create_node("record_stress", context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
+        self.context, self.node, self.executor = client_node("record_stress", domain_id)
 
     def call(self, service: str) -> tuple[bool, str]:
         """Call ``service``; return (success, message) or (False, why there is no answer)."""

@@ -18,19 +18,13 @@ class Driver:
 
     def __init__(self, domain_id: int):
         import rclpy
-        from rclpy.executors import SingleThreadedExecutor
-        from rclpy.signals import SignalHandlerOptions
         from sensor_msgs.msg import JointState
 
+        from .nodes.process import client_node
         from .nodes.qos import LOOP_READ_QOS, STATE_QOS
 
         self._rclpy = rclpy
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context, domain_id=domain_id,
-                   signal_handler_options=SignalHandlerOptions.NO)
-        self.node = rclpy.create_node("emps_demo", context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
+        self.context, self.node, self.executor = client_node("emps_demo", domain_id)
         self.last_stamp_ns = -1
         self._await_reset = False
         self.node.create_subscription(JointState, "measurement", self._on_measurement,

@@ -24,6 +24,23 @@ except ImportError:  # pragma: no cover
     EventsExecutor = None
 
 
+def client_node(name: str, domain_id: int):
+    """Return ``(context, node, executor)``: a tool's own node in a context of its own.
+
+    No signal handlers: the tool (emps_demo, a stress run) handles Ctrl-C and stops its node
+    processes itself; a single-threaded executor it spins when it waits.
+    """
+    from rclpy.signals import SignalHandlerOptions
+
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=domain_id,
+               signal_handler_options=SignalHandlerOptions.NO)
+    node = rclpy.create_node(name, context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    return context, node, executor
+
+
 def quiet_on_shutdown(callback):
     """Wrap a node's callback so that shutting down while it runs is not an error.
 
