@@ -376,17 +376,29 @@ def build_profile(name: str | None, params: dict) -> Profile:
 class StartedProfile:
     """A profile run again from each of ``starts`` (s), holding in between.
 
-    As the reference generator does when ``~/start`` is called repeatedly; before the first
-    start it holds the profile's start state.
+    As the reference generator does when ``~/start`` is called repeatedly, to the bit: the
+    profile's time is ``(k - k_start) * Ts`` of whole samples (not ``t - start``, which rounds
+    differently), and each run starts from where the last ended (its positions offset by
+    ``hold - start_position``, as ``ReferenceSchedule``; a reversal ends 2e-18 m off its start).
+    Before the first start it holds the profile's start state.
     """
 
     def __init__(self, profile: Profile, starts):
         self.profile = profile
-        self.starts = sorted(float(t) for t in starts)
-        self.sample_period = profile.sample_period
+        self.sample_period = ts = profile.sample_period
+        self.start_samples = sorted(round(float(t) / ts) for t in starts)
+        self.starts = [k * ts for k in self.start_samples]
         self.duration = (self.starts[-1] if self.starts else 0.0) + profile.duration
+        self.offsets, hold = [], profile.start_position
+        for _ in self.start_samples:
+            self.offsets.append(hold - profile.start_position)
+            hold = profile.end_position + self.offsets[-1]
 
     def sample(self, t: float) -> ReferenceSample:
         """Return the reference at ``t``: the profile since the last start at or before it."""
-        index = bisect.bisect_right(self.starts, t + 1e-12) - 1
-        return self.profile.sample(t - self.starts[index] if index >= 0 else -1.0)
+        k = round(t / self.sample_period)
+        index = bisect.bisect_right(self.start_samples, k) - 1
+        if index < 0:
+            return self.profile.sample(-1.0)
+        ref = self.profile.sample((k - self.start_samples[index]) * self.sample_period)
+        return ref._replace(position=ref.position + self.offsets[index])

@@ -184,3 +184,31 @@ def test_profile_state_counts_rejected_stamps_and_says_when(profile):
     assert values["hold_position"] == profile.start_position
     idle = dict(ReferenceSchedule(profile, PERIOD_NS, autostart=False).state_values())
     assert idle["state"] == IDLE and math.isnan(idle["start_time"])
+
+
+def test_the_offline_restarted_profile_is_the_generator_to_the_bit(profile):
+    """The demo's offline twin of repeated ``~/start`` (``StartedProfile``) is exact.
+
+    It gives the very position, velocity, acceleration and jerk the controller takes from the
+    generator's messages, at every sample of three runs in a row (the adaptation run's check).
+    """
+    from emps_control.reference import StartedProfile
+
+    ts = profile.sample_period
+    schedule = ReferenceSchedule(profile, round(ts * 1e9), autostart=False)
+    sent, starts = {}, []
+    cycle = int(1.1 * profile.duration / ts)
+    for k in range(100 + 3 * cycle):
+        if k in (100, 100 + cycle, 100 + 2 * cycle):
+            schedule.request_start()
+        for sample in schedule.answer(k, True).samples:
+            sent[sample.k] = sample
+        if schedule.k_start is not None and schedule.k_start not in starts:
+            starts.append(schedule.k_start)
+    assert len(starts) == 3
+    offline = StartedProfile(profile, [k * ts for k in starts])
+    for k, sample in sorted(sent.items()):
+        jerk = (sample.following.acceleration - sample.now.acceleration) / (round(ts * 1e9) * 1e-9)
+        got = (sample.now.position + sample.offset, sample.now.velocity, sample.now.acceleration,
+               jerk)
+        assert got == tuple(offline.sample(k * ts)), k
