@@ -1,5 +1,6 @@
 """A run's first answer waits until the writers match every reader the graph shows."""
 
+import math
 import types
 
 import pytest
@@ -64,3 +65,43 @@ def test_a_reader_that_never_matches_holds_the_run_at_most_wait_then_warns():
     assert len(graph.warnings) == 1 and "/command" in graph.warnings[0]
     now[0] = 20.0
     assert not match.ready()
+
+
+@pytest.mark.ros
+def test_a_held_back_sample_0_keeps_its_controller_state(rclpy_context):
+    """The controller's state of sample 0 goes out with the answer once the readers match.
+
+    The controller steps on the first offer of sample 0 but holds its answer back; the plant's
+    re-offer is answered with the same command and no new output. The held-back output must
+    still be published then, once: a recorder gets ``controller_state`` from sample 0 on.
+    """
+    from builtin_interfaces.msg import Duration
+    from sensor_msgs.msg import JointState
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+    from emps_control.nodes.controller_node import ControllerNode
+
+    node = ControllerNode(context=rclpy_context)
+    try:
+        sent = {"command": [], "controller_state": []}
+        for attr, topic in (("_pub_command", "command"), ("_pub_state", "controller_state")):
+            setattr(node, attr, types.SimpleNamespace(publish=sent[topic].append,
+                                                      get_subscription_count=lambda: 1))
+        matched = [False]
+        node._first_answer = types.SimpleNamespace(ready=lambda: matched[0])
+        measurement = JointState(name=["motor", "carriage"], position=[math.nan, 0.0],
+                                 velocity=[0.0, math.nan])
+        points = [JointTrajectoryPoint(positions=[0.0], velocities=[0.0], accelerations=[0.0],
+                                       time_from_start=Duration(nanosec=ns))
+                  for ns in (0, 1_000_000)]
+        node._on_reference(JointTrajectory(joint_names=["carriage"], points=points))
+        node._on_measurement(measurement)
+        assert sent == {"command": [], "controller_state": []}      # held back
+        node._on_measurement(measurement)                           # offered again, held
+        matched[0] = True
+        node._on_measurement(measurement)                           # offered again, answered
+        assert len(sent["command"]) == 1 and len(sent["controller_state"]) == 1
+        node._on_measurement(measurement)                           # a later repeat
+        assert len(sent["command"]) == 2 and len(sent["controller_state"]) == 1
+    finally:
+        node.destroy_node()

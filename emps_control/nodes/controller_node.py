@@ -86,6 +86,7 @@ class ControllerNode(ManagedNode):
         self._pub_command = self.create_publisher(JointState, "command", LOOP_QOS)
         self._pub_state = self.create_publisher(DiagnosticArray, "controller_state", TRACE_QOS)
         self._first_answer = ReaderMatch(self, (self._pub_command, self._pub_state))
+        self._withheld = None     # sample 0's output while its answer waits for the readers
         self.create_subscription(JointState, "measurement", self._on_measurement, LOOP_READ_QOS)
         self.create_subscription(JointTrajectory, "reference", self._on_reference, LOOP_READ_QOS)
         self.create_subscription(DiagnosticArray, "plant_state", self._on_plant_state, STATE_QOS)
@@ -206,15 +207,20 @@ class ControllerNode(ManagedNode):
             logger.warning(line, throttle_duration_sec=1.0)
         for line in outcome.notes:
             logger.info(line)
-        if outcome.command is None or (outcome.ns == 0 and not self._first_answer.ready()):
-            return      # (sample 0 not answered yet: the plant offers it again)
+        if outcome.command is None:
+            return
+        # A repeat answers without a new output: the one held back with sample 0 goes with it.
+        output = outcome.output if outcome.output is not None else self._withheld
+        if outcome.ns == 0 and not self._first_answer.ready():
+            self._withheld = output     # sample 0 not answered yet: the plant offers it again
+            return
+        self._withheld = None
         stamp = stamp_of(outcome.ns)
         command = JointState(name=["motor"], effort=[outcome.command])
         command.header.stamp = stamp
         self._pub_command.publish(command)
-        if outcome.output is not None and listened(self._pub_state):
-            values = self.loop.state_values(outcome.output,
-                                            self._flat["disturbance_bandwidth_scale"])
+        if output is not None and listened(self._pub_state):
+            values = self.loop.state_values(output, self._flat["disturbance_bandwidth_scale"])
             self._pub_state.publish(status_array(self.get_fully_qualified_name(),
                                                  self.controller.compensation, values, stamp))
 
