@@ -18,7 +18,7 @@ from emps_plant_sim import parameter_schema
 from emps_plant_sim.params import PARAMETER_NAMES, PlantParams
 
 PACKAGE = "emps_control"
-_SOURCE_ROOT = pathlib.Path(__file__).resolve().parent.parent
+SOURCE_ROOT = pathlib.Path(__file__).resolve().parent.parent   # the checkout, when run from one
 SCHEMA_DIR = pathlib.Path(__file__).resolve().parent / "schema"
 NODES = {"plant_sim": "plant", "controller": "controller",
          "reference_generator": "reference", "recorder": "recorder", "rig": "rig"}
@@ -27,7 +27,7 @@ NODES = {"plant_sim": "plant", "controller": "controller",
 
 def _package_dir(name: str) -> pathlib.Path:
     """Return ``<name>/``: the source tree's when run from it, else the installed share's."""
-    source = _SOURCE_ROOT / name
+    source = SOURCE_ROOT / name
     if source.is_dir():
         return source
     from ament_index_python.packages import get_package_share_directory

@@ -10,9 +10,9 @@ import argparse
 import pathlib
 import sys
 
-from .config import NODES, node_schema
+from .config import NODES, SOURCE_ROOT, node_schema
 
-DOC = pathlib.Path(__file__).resolve().parent.parent / "doc" / "parameters.md"
+DOC = SOURCE_ROOT / "doc" / "parameters.md"   # only in a checkout: an install has no doc/
 _HEADER = """# Parameters
 
 Generated from the parameter schemas (`emps_plant_sim/schema/plant_sim.yaml`,
@@ -48,6 +48,10 @@ def main(argv=None) -> int:
                         help="exit 1 if the file differs from the schemas, write nothing")
     parser.add_argument("--output", type=pathlib.Path, default=DOC, help="default: %(default)s")
     args = parser.parse_args(argv)
+    if not args.output.parent.is_dir():
+        print(f"emps_parameter_doc: no folder {args.output.parent} (not a source checkout?); "
+              "give --output", file=sys.stderr)
+        return 2
     text = render()
     if args.check:
         current = args.output.read_text(encoding="utf-8") if args.output.is_file() else ""

@@ -320,3 +320,12 @@ def test_parameter_reference_doc_is_generated_from_the_schemas(tmp_path, capsys)
     for node in NODES:
         for name, rule in node_schema(node).rules.items():
             assert f"| `{name}` | {rule.type} |" in parameter_doc.DOC.read_text(), name
+
+
+def test_the_parameter_doc_is_not_written_where_no_doc_folder_is(tmp_path, capsys):
+    """Outside a checkout (an install has no doc/) it says so and writes nothing."""
+    from emps_control import parameter_doc
+
+    target = tmp_path / "no_doc" / "parameters.md"
+    assert parameter_doc.main(["--output", str(target)]) == 2
+    assert "give --output" in capsys.readouterr().err and not target.parent.exists()
