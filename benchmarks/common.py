@@ -21,6 +21,16 @@ VENV_BIN = ROOT / ".venv" / "bin"
 FIFO_PREFIX = ("chrt", "-f", "20")
 
 
+def start_node(group, executable: str, args, name: str, prefix=()):
+    """Start the venv's console script ``executable`` in ``group`` under ``prefix``.
+
+    ``prefix`` as ``ros2 run --prefix`` (e.g. :data:`FIFO_PREFIX`); its output goes to
+    ``<log_dir>/<name>.log``.
+    """
+    command = [*prefix, str(VENV_BIN / executable), *args]
+    return group.start(command[0], command[1:], name=name)
+
+
 def fifo_allowed() -> bool:
     """Whether this user may run processes under SCHED_FIFO (root or CAP_SYS_NICE)."""
     try:

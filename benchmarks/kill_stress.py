@@ -36,7 +36,7 @@ sys.path.insert(0, str(ROOT))
 from emps_control import launching  # noqa: E402
 
 sys.path.insert(0, str(ROOT / "benchmarks"))
-from common import FIFO_PREFIX, VENV_BIN, fifo_allowed  # noqa: E402,I001
+from common import FIFO_PREFIX, fifo_allowed, start_node  # noqa: E402,I001
 
 BOUND_MARGIN = 0.005   # s: the README's bound is command_timeout + this
 FREEZE = 0.1           # s: a longer gap between measurements counts as a freeze
@@ -167,13 +167,6 @@ def compare_latency(domain: int, out: pathlib.Path, seconds: float) -> int:
     return 0
 
 
-def _command(prefix: tuple, executable: str, ros_args: list[str]) -> tuple[str, list[str]]:
-    """Return the executable and arguments of a node run with ``prefix`` (``ros2 run --prefix``)."""
-    if not prefix:
-        return executable, ros_args
-    return prefix[0], [*prefix[1:], str(VENV_BIN / executable), *ros_args]
-
-
 def main(argv=None) -> int:
     """Run the kills; print the trip delays, the bound, the freezes; exit 1 on a violation."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -196,7 +189,7 @@ def main(argv=None) -> int:
     prefix = FIFO_PREFIX if args.fifo else ()
 
     def start(group, executable: str, ros_args: list[str], name: str):
-        return group.start(*_command(prefix, executable, ros_args), name=name)
+        return start_node(group, executable, ros_args, name, prefix)
 
     observer = Observer(domain)
     delays: list[float] = []

@@ -19,7 +19,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 from common import (  # noqa: E402,I001
     FIFO_PREFIX, ROOT, VENV_BIN, cpu_seconds, fifo_allowed, log, peak_rss_mb, print_json,
-    ros_bench_env)
+    ros_bench_env, start_node)
 from emps_control import launching  # noqa: E402
 import recorder_bench  # noqa: E402
 
@@ -149,8 +149,8 @@ def node_loop(env: dict, logs: Path, mode: str, warmup: float, duration: float,
         if record:
             nodes.append(("recorder", [*common, "-p", f"output_dir:={bag}"]))
         for name, args in nodes:    # the recorder is no real-time process: never prefixed
-            started[name] = _start(group, [*(prefix if name != "recorder" else ()),
-                                           str(VENV_BIN / name), *args], f"{tag}{name}")
+            started[name] = start_node(group, name, args, f"{tag}{name}",
+                                       prefix if name != "recorder" else ())
         if record and not _wait_for_log(started["recorder"], "all topics found", 60.0):
             return {"error": "the recorder did not find its topics",
                     "log": started["recorder"].log_text()[-1500:]}

@@ -25,10 +25,12 @@ def kv(key: str, value) -> KeyValue:
     return KeyValue(key=key, value=text)
 
 
-def status_array(name: str, message: str, values, stamp=None) -> DiagnosticArray:
-    """Return a DiagnosticArray of one OK status of this package; ``values``: (key, value)s."""
+def status_array(name: str, message: str, values, stamp=None, ok: bool = True,
+                 hardware_id: str = "emps_control") -> DiagnosticArray:
+    """Return a DiagnosticArray of one status, OK (else WARN); ``values``: (key, value)s."""
     msg = DiagnosticArray(status=[DiagnosticStatus(
-        level=DiagnosticStatus.OK, name=name, hardware_id="emps_control", message=message,
+        level=DiagnosticStatus.OK if ok else DiagnosticStatus.WARN, name=name,
+        hardware_id=hardware_id, message=message,
         values=[kv(key, value) for key, value in values])])
     if stamp is not None:
         msg.header.stamp = stamp

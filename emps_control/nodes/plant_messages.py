@@ -6,11 +6,11 @@ node only says when to publish them.
 
 from __future__ import annotations
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from diagnostic_msgs.msg import DiagnosticArray
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Header
 
-from emps_control.nodes.messages import kv
+from emps_control.nodes.messages import status_array
 
 NAN = float("nan")
 
@@ -31,7 +31,4 @@ def truth_msg(stamp, t) -> JointState:
 
 def state_msg(stamp, name: str, values: dict, ok: bool, message: str) -> DiagnosticArray:
     """``plant_state``: one status, OK or WARN, with ``values`` as key-values (exact floats)."""
-    status = DiagnosticStatus(level=DiagnosticStatus.OK if ok else DiagnosticStatus.WARN,
-                              name=name, hardware_id="emps_plant_sim", message=message,
-                              values=[kv(key, value) for key, value in values.items()])
-    return DiagnosticArray(header=Header(stamp=stamp), status=[status])
+    return status_array(name, message, values.items(), stamp, ok, hardware_id="emps_plant_sim")
