@@ -33,7 +33,7 @@ from emps_control.nodes.parameters import (
     node_defaults,
 )
 from emps_control.nodes.process import quiet_on_shutdown, run_node
-from emps_control.nodes.qos import LOOP_QOS, LOOP_READ_QOS, SERVICE_QOS, STATE_QOS, reliable_qos
+from emps_control.nodes.qos import LOOP_QOS, LOOP_READ_QOS, SERVICE_QOS, STATE_QOS, TRACE_QOS
 from emps_control.nodes.stamps import ns_of, stamp_of
 from emps_control.scenario import Setup
 from emps_plant_sim.params import PlantParamError
@@ -41,7 +41,6 @@ from emps_plant_sim.params import PlantParamError
 NODE_NAME = "controller"
 CONFIG = "controller"
 SCHEMA = node_schema(NODE_NAME)
-TRACE_QOS = reliable_qos(1000)   # controller_state: one status per sample, as LOOP_QOS
 
 
 BREAKAWAY = ("friction_model.ms_pos_init", "friction_model.ms_neg_init")

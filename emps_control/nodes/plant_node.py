@@ -25,7 +25,14 @@ from emps_control.nodes.parameters import NodeStartError
 from emps_control.nodes.plant_loop import LOCKSTEP, PlantLoop, step_force_within_drive
 from emps_control.nodes.plant_messages import measurement_msg, state_msg, truth_msg
 from emps_control.nodes.process import quiet_on_shutdown, run_node
-from emps_control.nodes.qos import ACK_PACE, LOOP_QOS, LOOP_READ_QOS, SERVICE_QOS, STATE_QOS
+from emps_control.nodes.qos import (
+    ACK_PACE,
+    LOOP_QOS,
+    LOOP_READ_QOS,
+    SERVICE_QOS,
+    STATE_QOS,
+    TRACE_QOS,
+)
 from emps_control.nodes.stall_guard import StallGuard
 from emps_control.nodes.stamps import ns_of, stamp_of
 from emps_plant_sim.params import PARAMETER_NAMES, PlantParamError, PlantParams
@@ -33,7 +40,6 @@ from emps_plant_sim.simulator import LoadStep, PlantSimulator
 
 NODE_NAME, CONFIG = "plant_sim", "plant"
 SCHEMA = node_schema(NODE_NAME)
-TRACE_QOS = CLOCK_QOS = LOOP_QOS   # ground_truth, /clock: reliable, a recorder gets every one
 STATE_PERIOD = 0.5      # s wall time between plant_state messages
 AUTOSTART_POLL = 0.05   # s wall time between checks whether the loop is closed
 REOFFER_PERIOD = 0.1    # s wall time between offers of the first sample until it is answered
@@ -75,7 +81,7 @@ class PlantSimNode(ManagedNode):
         self._pub_state = self.create_publisher(DiagnosticArray, "plant_state", STATE_QOS)
         self._pub_measurement = self.create_publisher(JointState, "measurement", LOOP_QOS)
         self._pub_truth = self.create_publisher(JointState, "ground_truth", TRACE_QOS)
-        self._pub_clock = (self.create_publisher(ClockMsg, "/clock", CLOCK_QOS)
+        self._pub_clock = (self.create_publisher(ClockMsg, "/clock", TRACE_QOS)
                            if self.get_parameter("publish_clock").value else None)
         self._writers = [p for p in (self._pub_measurement, self._pub_truth, self._pub_clock)
                          if p is not None]

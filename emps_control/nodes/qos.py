@@ -25,6 +25,9 @@ def reliable_qos(depth: int, transient_local: bool = False) -> QoSProfile:
 # second of queued ones (depth is no part of QoS matching).
 LOOP_QOS = reliable_qos(1000)
 LOOP_READ_QOS = reliable_qos(10)
+# Per-sample diagnostics (ground_truth, /clock, controller_state): as the loop's writers, so
+# that a recorder gets every one.
+TRACE_QOS = LOOP_QOS
 ACK_PACE = 500   # lockstep: samples between waits for the readers' acknowledgements (< 1000)
 STATE_QOS = reliable_qos(1, transient_local=True)    # latched state (plant_state, profile_state)
 # The nodes' services: rclpy's default service QoS keeps 10 requests (and responses), so the
