@@ -15,7 +15,7 @@ import pathlib
 import yaml
 
 from emps_plant_sim import parameter_schema
-from emps_plant_sim.params import PARAMETER_NAMES, PlantParams
+from emps_plant_sim.params import PlantParams
 
 PACKAGE = "emps_control"
 SOURCE_ROOT = pathlib.Path(__file__).resolve().parent.parent   # the checkout, when run from one
@@ -104,4 +104,4 @@ def load_config(name: str, node_name: str, overrides=()) -> dict:
 def load_plant_params(overrides=()) -> PlantParams:
     """Plant parameters from config/plant.yaml, updated by override parameter files."""
     flat = load_config("plant", "plant_sim", overrides)
-    return PlantParams.from_dict({k: v for k, v in flat.items() if k in PARAMETER_NAMES})
+    return PlantParams.from_dict(flat)     # the drive's parameters; the node's are not its

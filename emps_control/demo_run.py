@@ -8,7 +8,7 @@ import threading
 import time
 
 from . import launching
-from .config import config_file
+from .config import NODES, config_file
 from .demo_driver import DemoError, Driver
 from .scenario import DISTURBANCE_FORCE, DISTURBANCE_TIME
 
@@ -48,15 +48,13 @@ def node_overrides(scenario: str, mode: str, output_dir: str | None = None,
     return overrides
 
 
-PARAM_FILES = {"plant_sim": "plant", "reference_generator": "reference", "controller": "controller",
-               "recorder": "recorder"}
 # Every drive's nodes follow its own clock: in the root namespace this is the identity.
 REMAPS = {"/clock": "clock"}
 
 
 def node_arguments(node: str, overrides: dict, namespace: str | None = None) -> list[str]:
     """``--ros-args`` of one node: its parameter file, then the run's overrides."""
-    files = [config_file(PARAM_FILES[node])] if node in PARAM_FILES else []
+    files = [config_file(NODES[node])] if node in NODES else []
     return launching.ros_args(namespace=namespace, remaps=REMAPS, param_files=files,
                               params=overrides)
 

@@ -39,7 +39,6 @@ from emps_control.scenario import Setup
 from emps_plant_sim.params import PlantParamError
 
 NODE_NAME = "controller"
-CONFIG = "controller"
 SCHEMA = node_schema(NODE_NAME)
 
 
@@ -122,7 +121,7 @@ class ControllerNode(ManagedNode):
         The initial break-away torques are declared last: their range follows from the design
         model (:func:`breakaway_within_motor_torque`).
         """
-        defaults = node_defaults(CONFIG, SCHEMA, NodeStartError)
+        defaults = node_defaults(SCHEMA, NodeStartError)
         self._names = [name for name in defaults
                        if name not in NODE_PARAMETERS and name != "autoactivate"]
         declare_parameters(self, SCHEMA, {k: v for k, v in defaults.items()

@@ -21,7 +21,7 @@ from rcl_interfaces.msg import (
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.parameter import Parameter
 
-from emps_control.config import load_config
+from emps_control.config import NODES, load_config
 from emps_plant_sim.checks import ParameterError
 from emps_plant_sim.parameter_schema import Rule, Schema
 
@@ -33,14 +33,15 @@ class NodeStartError(RuntimeError):
     """The node cannot start with these parameters; the message is meant for the user."""
 
 
-def node_defaults(config: str, schema: Schema, error: type[Exception]) -> dict:
-    """Return the values of ``schema``'s node from ``config/<config>.yaml``; ``error`` if unusable.
+def node_defaults(schema: Schema, error: type[Exception]) -> dict:
+    """Return the values of ``schema``'s node from its config file; ``error`` if unusable.
 
     The parameter files hold the values, the schema the parameters: a missing or broken file,
     or one that lacks a parameter of the schema or has one the schema does not know (an older
     install, a typo) is a clear error at start, not a traceback or a node with parameters
     missing.
     """
+    config = NODES[schema.node]
     try:
         defaults = load_config(config, schema.node)
     except (OSError, ValueError, yaml.YAMLError) as exc:

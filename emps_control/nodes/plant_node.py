@@ -38,7 +38,7 @@ from emps_control.nodes.stamps import ns_of, stamp_of
 from emps_plant_sim.params import PARAMETER_NAMES, PlantParamError, PlantParams
 from emps_plant_sim.simulator import LoadStep, PlantSimulator
 
-NODE_NAME, CONFIG = "plant_sim", "plant"
+NODE_NAME = "plant_sim"
 SCHEMA = node_schema(NODE_NAME)
 STATE_PERIOD = 0.5      # s wall time between plant_state messages
 AUTOSTART_POLL = 0.05   # s wall time between checks whether the loop is closed
@@ -301,7 +301,7 @@ class PlantSimNode(ManagedNode):
 
     def _declare_parameters(self) -> PlantParams:
         """Declare the drive's parameters, then the node's, whose ranges follow from the drive."""
-        defaults = parameters.node_defaults(CONFIG, SCHEMA, NodeStartError)
+        defaults = parameters.node_defaults(SCHEMA, NodeStartError)
         drive = {name: defaults.pop(name) for name in PARAMETER_NAMES}
         parameters.declare_parameters(self, SCHEMA, drive, PlantParamError)
         try:

@@ -32,7 +32,6 @@ from emps_control.recording import Bag, Recording, RecordingError, Source, messa
 from emps_plant_sim.checks import ParameterError
 
 NODE_NAME = "recorder"
-CONFIG = "recorder"
 SCHEMA = node_schema(NODE_NAME)
 DISCOVERY_PERIOD = 0.1
 STOP_EXIT_DELAY = 0.5
@@ -58,7 +57,7 @@ class RecorderNode(Node):
             self.executor_name = declare_executor_parameter(self)
         except ValueError as exc:
             raise RecorderError(str(exc)) from None
-        defaults = node_defaults(CONFIG, SCHEMA, RecorderError)
+        defaults = node_defaults(SCHEMA, RecorderError)
         declare_parameters(self, SCHEMA, defaults, RecorderParamError)
         param = self.get_parameter
         self.topics = [t for t in param("topics").value if t]

@@ -43,7 +43,6 @@ from emps_control.reference import (
 from emps_plant_sim.params import PlantParamError
 
 NODE_NAME = "reference_generator"
-CONFIG = "reference"
 
 
 SCHEMA = node_schema(NODE_NAME)
@@ -105,7 +104,7 @@ class ReferenceNode(Node):
 
     def _declare_parameters(self) -> None:
         """Declare the parameters; ``peak_acceleration`` up to what the drive can reach."""
-        defaults = node_defaults(CONFIG, SCHEMA, NodeStartError)
+        defaults = node_defaults(SCHEMA, NodeStartError)
         self._names = [name for name in defaults if name != "autostart"]
         try:
             drive = load_plant_params()
