@@ -17,6 +17,7 @@ READY_TIMEOUT = 60.0      # s wall time for the nodes to start and discover each
 # s wall time after discovery, for the publishers' side to match the recorder too (a lost
 # discovery message is repaired at the next heartbeat)
 MATCH_MARGIN = 2.0
+NEXT_BAG_WAIT = 10.0     # s: the recorder's drain_timeout (8 s) and a margin
 
 
 def log(message: str) -> None:
@@ -217,7 +218,7 @@ class Graph(Run):
         if self.started:
             driver.trigger("/plant_sim/reset")
             driver.set_parameters("/recorder", {"output_dir": str(bag_dir)})
-            driver.trigger("/recorder/next_bag")
+            self._next_bag()
         else:
             self.wait_ready()
         overrides = node_overrides(scenario, mode)
@@ -234,6 +235,24 @@ class Graph(Run):
             driver.deactivate("/plant_sim", activate=True)
         self.started += 1
         return time.monotonic()
+
+    def _next_bag(self) -> None:
+        """``recorder/next_bag``, once the bag cut before it is finalised.
+
+        The recorder refuses a new bag while the one cut by the last ``next_bag`` still drains
+        (``drain_timeout`` at most): a recorder lagging the lockstep loop may not yet have taken
+        the last run's samples that close it, when that run was short.
+        """
+        from std_srvs.srv import Trigger
+
+        deadline = time.monotonic() + NEXT_BAG_WAIT
+        while True:
+            response = self.driver.call(Trigger, "/recorder/next_bag")
+            if response.success:
+                return
+            if "still draining" not in response.message or time.monotonic() > deadline:
+                raise DemoError(f"/recorder/next_bag: {response.message}")
+            self.driver.spin(0.1)
 
     def pause(self, period_ns: int, timeout: float = 2.0) -> None:
         """End a run: the plant steps no more (its writers stay, the recorder drains them).
