@@ -243,15 +243,14 @@ class Graph(Run):
         (``drain_timeout`` at most): a recorder lagging the lockstep loop may not yet have taken
         the last run's samples that close it, when that run was short.
         """
-        from std_srvs.srv import Trigger
-
         deadline = time.monotonic() + NEXT_BAG_WAIT
         while True:
-            response = self.driver.call(Trigger, "/recorder/next_bag")
-            if response.success:
+            try:
+                self.driver.trigger("/recorder/next_bag")
                 return
-            if "still draining" not in response.message or time.monotonic() > deadline:
-                raise DemoError(f"/recorder/next_bag: {response.message}")
+            except DemoError as exc:
+                if "still draining" not in str(exc) or time.monotonic() > deadline:
+                    raise
             self.driver.spin(0.1)
 
     def pause(self, period_ns: int, timeout: float = 2.0) -> None:

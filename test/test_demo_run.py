@@ -12,13 +12,15 @@ def _graph(answers):
     """Return a Graph whose driver answers ``recorder/next_bag`` with ``answers`` in turn."""
     calls = []
 
-    def call(srv_type, name, request=None, timeout=10.0):
+    def trigger(name):      # as Driver.trigger: a refusal raises DemoError
         calls.append(name)
         success, message = answers[min(len(calls), len(answers)) - 1]
-        return types.SimpleNamespace(success=success, message=message)
+        if not success:
+            raise DemoError(f"{name}: {message}")
+        return message
 
     graph = Graph.__new__(Graph)    # no processes: only the driver is used
-    graph.driver = types.SimpleNamespace(call=call, spin=lambda seconds: None)
+    graph.driver = types.SimpleNamespace(trigger=trigger, spin=lambda seconds: None)
     return graph, calls
 
 
