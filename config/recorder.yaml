@@ -13,4 +13,5 @@
     chunk_size: 262144
     flush_period: 1.0
     progress_period: 5.0
+    nice: 19
     exit_on_stop: true
