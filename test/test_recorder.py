@@ -292,10 +292,10 @@ def _thread_nices(pid: int) -> list[int]:
 
 
 @pytest.mark.ros
-@pytest.mark.parametrize("nice", [None, 0])
+@pytest.mark.parametrize("nice", [19, None])
 def test_every_thread_of_the_recorder_gives_way_to_the_loop(nodes, ros_node, spin_until,
                                                              tmp_path, nice):
-    """config/recorder.yaml's ``nice`` (19) is on every thread, those of DDS too; 0 keeps ours."""
+    """``nice`` 19 is on every thread, those of DDS too; config/recorder.yaml's 0 keeps ours."""
     params = {} if nice is None else {"nice": nice}
     recorder = _start_recorder(nodes, tmp_path / "bag", **params)
     _publish(ros_node, spin_until, 5)
@@ -303,7 +303,7 @@ def test_every_thread_of_the_recorder_gives_way_to_the_loop(nodes, ros_node, spi
     nices = _thread_nices(recorder.pid)
     assert len(nices) >= 4         # main, the take thread and Fast DDS's own
     own = os.getpriority(os.PRIO_PROCESS, 0)
-    assert set(nices) == ({max(own, 19)} if nice is None else {own}), nices
+    assert set(nices) == ({own} if nice is None else {max(own, nice)}), nices
 
 
 @pytest.mark.ros

@@ -26,7 +26,7 @@ from emps_control.nodes import friction_switch, parameters
 from emps_control.nodes.controller_loop import ControllerLoop, Outcome
 from emps_control.nodes.lifecycle import ManagedNode
 from emps_control.nodes.matching import ReaderMatch
-from emps_control.nodes.messages import listened, plant_run, status_array
+from emps_control.nodes.messages import listened, plant_run, status_array_cdr
 from emps_control.nodes.parameters import (
     NodeStartError,
     declare_parameters,
@@ -219,8 +219,9 @@ class ControllerNode(ManagedNode):
         self._pub_command.publish(command)
         if output is not None and listened(self._pub_state):
             values = self.loop.state_values(output, self._flat["disturbance_bandwidth_scale"])
-            self._pub_state.publish(status_array(self.get_fully_qualified_name(),
-                                                 self.controller.compensation, values, stamp))
+            self._pub_state.publish(status_array_cdr(self.get_fully_qualified_name(),
+                                                     self.controller.compensation, values,
+                                                     outcome.ns))
 
     def _answer(self, response, result: tuple[bool, str]):
         response.success, response.message = result
