@@ -10,9 +10,14 @@ the README's bound, ``command_timeout`` + 5 ms; and over the whole run the plant
 (which adds this process's own scheduling delays). ``--transport shm`` runs without the
 package's UDP-only Fast DDS profile (Fast DDS's default shared-memory + UDP transports), to
 compare; ``--latency S`` measures the loop's command latency over both instead. ``--fifo`` runs
-the plant, the reference generator and the controllers under SCHED_FIFO (``chrt -f 20``, as
-``ros2 run --prefix``): the configuration of a real-time drive, in which the plant gets a core
-when it needs one (the bound holds only then: it checks once per tick).
+the nodes under SCHED_FIFO, the configuration of a real-time drive, in which the plant gets a
+core when it needs one (the bound holds only then: it checks once per tick): the plant, which
+stands for the drive and its watchdog, at ``chrt -f 30``, the reference generator at
+``chrt -f 20`` (as ``ros2 run --prefix``), each controller raised to 20 once it is ready
+(:func:`raise_to_fifo` says why). A bare sleeper at the plant's priority runs alongside as the
+baseline: the longest gap this machine itself puts between two 1 ms wake-ups. Printed at the
+end: each time the plant's longest tick gap grew, with this script's actions just before, to
+tell a gap a kill or a start caused from one of the machine's.
 
     .venv/bin/python benchmarks/kill_stress.py --kills 100
 """
@@ -25,6 +30,7 @@ import pathlib
 import random
 import signal
 import statistics
+import subprocess
 import sys
 import tempfile
 import threading
@@ -40,7 +46,43 @@ from common import FIFO_PREFIX, fifo_allowed, start_node  # noqa: E402,I001
 
 BOUND_MARGIN = 0.005   # s: the README's bound is command_timeout + this
 FREEZE = 0.1           # s: a longer gap between measurements counts as a freeze
+LONG_GAP = 0.02        # s: gaps between measurements longer than this are put on the timeline
 READY = 60.0           # s for a controller to start on a loaded machine
+# --fifo: the plant, which stands for the drive and its watchdog, above the nodes' FIFO_PREFIX
+PLANT_FIFO_PREFIX = ("chrt", "-f", "30")
+
+
+# The baseline: a bare sleeper at the plant's priority, woken every 1 ms, for the machine's own
+# scheduling gaps (a VM's vCPU descheduled by its host shows here, too). SIGTERM: report.
+SLEEPER = """
+import signal, sys, time
+longest = 0.0
+over = 0
+def report(*_):
+    print(f"sleeper: longest gap {longest * 1e3:.1f} ms, {over} gaps over 10 ms", flush=True)
+    sys.exit(0)
+signal.signal(signal.SIGTERM, report)
+last = time.monotonic()
+while True:
+    time.sleep(0.001)
+    now = time.monotonic()
+    longest = max(longest, now - last)
+    over += now - last > 0.01
+    last = now
+"""
+
+
+def raise_to_fifo(pid: int) -> None:
+    """Put every thread of a started node under SCHED_FIFO (``chrt -a``), as FIFO_PREFIX would.
+
+    After its start-up rather than from its exec: a Python node spends 1-2 s of CPU importing
+    numpy, python-control and rclpy, and under SCHED_FIFO that start-up holds a core against
+    every task of its priority and runs its CPU into the kernel's real-time throttling
+    (sched_rt_runtime_us), which stops the plant, too: measured, the plant's ticks stalled for
+    up to 54-102 ms while a new controller started under ``chrt -f 20``.
+    """
+    subprocess.run(["chrt", "-a", "-f", "-p", FIFO_PREFIX[-1], str(pid)], check=True,
+                   capture_output=True)
 
 
 class Observer:
@@ -60,6 +102,9 @@ class Observer:
         self.last_arrival: float | None = None
         self.max_gap = 0.0
         self.freezes: list[float] = []
+        self.long_gaps: list[tuple[float, float]] = []   # (arrival, gap) over LONG_GAP
+        self.events: list[tuple[float, str]] = []        # (time, what this script did)
+        self.tick_gaps: list[tuple[float, float]] = []   # (plant_state seen, new longest gap)
         self.node.create_subscription(DiagnosticArray, "plant_state", self._on_state, latched)
         self.node.create_subscription(JointState, "measurement", self._on_measurement,
                                       reliable_qos(100))
@@ -76,8 +121,13 @@ class Observer:
             pass
 
     def _on_state(self, msg) -> None:
+        now = time.monotonic()
         with self.lock:
-            self.state = {kv.key: kv.value for kv in msg.status[0].values}
+            state = {kv.key: kv.value for kv in msg.status[0].values}
+            gap = float(state.get("max_tick_gap", 0.0))
+            if gap > max(LONG_GAP, float(self.state.get("max_tick_gap", 0.0))):
+                self.tick_gaps.append((now, gap))     # a new longest tick gap, seen now
+            self.state = state
 
     def _on_measurement(self, msg) -> None:
         now = time.monotonic()
@@ -87,7 +137,40 @@ class Observer:
                 self.max_gap = max(self.max_gap, gap)
                 if gap > FREEZE:
                     self.freezes.append(gap)
+                if gap > LONG_GAP:
+                    self.long_gaps.append((now, gap))
             self.last_arrival = now
+
+    def note(self, what: str) -> None:
+        """Put one of this script's actions on the timeline of long gaps."""
+        with self.lock:
+            self.events.append((time.monotonic(), what))
+
+    def timeline(self) -> list[str]:
+        """Each long gap with the last action before it began, to tell what caused it."""
+        with self.lock:
+            gaps, events = list(self.long_gaps), list(self.events)
+        lines = []
+        for arrival, gap in gaps:
+            begun = arrival - gap
+            before = [(t, what) for t, what in events if t <= begun]
+            t, what = before[-1] if before else (begun, "(nothing yet)")
+            lines.append(f"{gap * 1e3:6.1f} ms gap, began {begun - t:6.3f} s after: {what}")
+        return lines
+
+    def tick_gap_timeline(self) -> list[str]:
+        """Each new longest tick gap of the plant with the actions of the 1.5 s before it.
+
+        plant_state comes every 0.5 s, so the gap happened within 0.5 s before it was seen.
+        """
+        with self.lock:
+            gaps, events = list(self.tick_gaps), list(self.events)
+        lines = []
+        for seen, gap in gaps:
+            before = [f"{what} ({seen - t:.2f} s before)" for t, what in events
+                      if seen - 1.5 <= t <= seen]
+            lines.append(f"{gap * 1e3:6.1f} ms tick gap, seen after: {'; '.join(before) or '-'}")
+        return lines
 
     def plant(self) -> dict:
         """Return the latest plant_state key/values."""
@@ -188,15 +271,17 @@ def main(argv=None) -> int:
         return 2
     prefix = FIFO_PREFIX if args.fifo else ()
 
-    def start(group, executable: str, ros_args: list[str], name: str):
+    def start(group, executable: str, ros_args: list[str], name: str, prefix=prefix):
         return start_node(group, executable, ros_args, name, prefix)
 
     observer = Observer(domain)
+    sleeper = subprocess.Popen([*(PLANT_FIFO_PREFIX if args.fifo else ()), sys.executable, "-c",
+                                SLEEPER], stdout=subprocess.PIPE, text=True)
     delays: list[float] = []
     skipped = 0
     with launching.node_group(env=env, log_dir=out) as group:
         plant = start(group, "plant_sim", launching.ros_args(params={"timing_mode": "realtime"}),
-                      "plant_sim")
+                      "plant_sim", PLANT_FIFO_PREFIX if args.fifo else ())
         start(group, "reference_generator", launching.ros_args(params={"autostart": False}),
               "reference_generator")
         # The plant starts once the first controller has closed the loop.
@@ -204,9 +289,13 @@ def main(argv=None) -> int:
         timeout = float(observer.plant()["command_timeout"])
         started = time.monotonic()
         for index in range(args.kills):
-            controller = start(group, "controller", [], f"controller_{index}")
+            observer.note(f"start controller_{index}")
+            controller = start(group, "controller", [], f"controller_{index}", ())
             if not controller.wait_for_log(r"\]: ready", READY):
                 raise RuntimeError(controller.log_text())
+            if args.fifo:
+                raise_to_fifo(controller.pid)
+            observer.note(f"controller_{index} ready")
             # In control: the watchdog is not tripped, and the clock runs (the first
             # controller closes the loop by answering sample 0 of the start-up handshake).
             in_control = observer.wait(lambda s: s.get("watchdog_tripped") == "false"
@@ -218,10 +307,12 @@ def main(argv=None) -> int:
                 controller.kill()
                 continue
             trips = int(state["watchdog_trips"])
+            observer.note(f"kill controller_{index}")
             controller.kill()
             if not observer.wait(lambda s: int(s.get("watchdog_trips", 0)) > trips, 5.0):
                 raise RuntimeError(f"no trip after kill {index}:\n{plant.log_text()[-2000:]}")
             delays.append(float(observer.plant()["watchdog_trip_delay"]))
+            observer.note(f"trip seen after kill {index}")
             if (index + 1) % 10 == 0:
                 print(f"{index + 1} kills, {time.monotonic() - started:.0f} s: trip delay max "
                       f"{max(delays) * 1e3:.2f} ms, longest tick gap of the plant "
@@ -238,12 +329,22 @@ def main(argv=None) -> int:
           f"{ordered[int(0.99 * (len(ordered) - 1))] * 1e3:.2f} ms, max {ordered[-1] * 1e3:.2f} "
           f"ms; bound {bound * 1e3:g} ms (command_timeout + {BOUND_MARGIN * 1e3:g} ms): "
           f"{len(over)} over {[round(d * 1e3, 2) for d in over]}")
+    sleeper.terminate()
+    baseline = sleeper.communicate(timeout=10)[0].strip()
     tick_gap = float(observer.plant().get("max_tick_gap", "nan"))
     print(f"longest time between two ticks of the plant (its own measure of a stalled main "
           f"loop): {tick_gap * 1e3:.1f} ms")
+    print(f"the machine's own, at the plant's priority: {baseline}")
     print(f"longest gap between measurements here: {observer.max_gap * 1e3:.1f} ms; gaps over "
           f"{FREEZE * 1e3:g} ms: {len(observer.freezes)} "
           f"{[round(g * 1e3) for g in observer.freezes]}; plant alive at the end: {alive}")
+    print(f"gaps between measurements over {LONG_GAP * 1e3:g} ms, each with the last action "
+          f"before it:")
+    for line in observer.timeline():
+        print("  " + line)
+    print("the plant's longest tick gap, each time it grew, with this script's actions before:")
+    for line in observer.tick_gap_timeline():
+        print("  " + line)
     print(f"logs: {out}")
     observer.close()
     return 0 if not over and tick_gap <= FREEZE and alive else 1

@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 import os
 import pathlib
+import re
 import signal
 import sys
 import time
@@ -1094,6 +1095,30 @@ def stuck_in_spin(node):
 
 sys.exit(run_node(lambda: Node("stuck"), "stuck", (), spin=stuck_in_spin))
 """
+
+
+GC_NODE = """
+import gc, sys
+from emps_control.nodes.controller_node import ControllerNode
+from emps_control.nodes.process import run_node
+
+def report(node):
+    print(f"frozen {gc.get_freeze_count()} tracked {len(gc.get_objects())}", flush=True)
+    return 0
+
+sys.exit(run_node(ControllerNode, "controller", (), spin=report))
+"""
+
+
+@pytest.mark.ros
+def test_a_started_node_keeps_its_start_up_heap_out_of_the_garbage_collector(nodes):
+    """What start-up built is frozen: a full collection no longer walks it (30-40 ms each)."""
+    proc = nodes.start(sys.executable, ["-c", GC_NODE], name="gc_node")
+    assert proc.wait(READY) == 0, proc.log_text()
+    match = re.search(r"frozen (\d+) tracked (\d+)", proc.log_text())
+    assert match, proc.log_text()
+    frozen, tracked = int(match[1]), int(match[2])
+    assert frozen > 50_000 and tracked < frozen / 10, (frozen, tracked)
 
 
 @pytest.mark.ros

@@ -5,6 +5,7 @@ from __future__ import annotations
 import atexit
 import faulthandler
 import functools
+import gc
 import os
 import signal
 import sys
@@ -192,6 +193,18 @@ def yield_cpu(nice: int) -> int:
     return changed
 
 
+def freeze_start_up_heap() -> None:
+    """Keep what start-up built (numpy, python-control, rclpy: ~130k objects) out of the GC.
+
+    A full collection of a node's heap takes 30-40 ms (measured), so it stalled the realtime
+    loop whenever it came: the plant's ticks 29-101 ms apart in the kill stress, late commands
+    of the controller. Frozen objects are never traversed again; what the loop allocates
+    afterwards is collected as before.
+    """
+    gc.collect()
+    gc.freeze()
+
+
 def run_node(node_class, node_name: str, startup_errors: tuple, args=None, *, spin=_spin,
              teardown=_destroy) -> int:
     """Run ``node_class()`` until Ctrl-C, SIGTERM or shutdown; return the exit code (Jazzy).
@@ -219,6 +232,7 @@ def run_node(node_class, node_name: str, startup_errors: tuple, args=None, *, sp
         node = node_class()
         if args is None:
             _keep_participant(node)
+        freeze_start_up_heap()
         code = spin(node)
     except startup_errors as exc:
         rclpy.logging.get_logger(node_name).error(f"cannot start: {exc}")
