@@ -146,9 +146,8 @@ def node_loop(env: dict, logs: Path, mode: str, warmup: float, duration: float,
         nodes = [("plant_sim", plant_args), ("reference_generator", common),
                  ("controller", common)]
         bag = logs / f"{tag}bag"
-        if record:    # realtime: the recorder in the background (README, Performance)
-            nice = ["-p", "nice:=19"] if mode == "realtime" else []
-            nodes.append(("recorder", [*common, "-p", f"output_dir:={bag}", *nice]))
+        if record:
+            nodes.append(("recorder", [*common, "-p", f"output_dir:={bag}"]))
         for name, args in nodes:    # the recorder is no real-time process: never prefixed
             started[name] = start_node(group, name, args, f"{tag}{name}",
                                        prefix if name != "recorder" else ())

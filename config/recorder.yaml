@@ -13,5 +13,4 @@
     chunk_size: 262144
     flush_period: 1.0
     progress_period: 5.0
-    nice: 0                     # 19 to record a realtime run at normal priority (README, Performance)
     exit_on_stop: true

@@ -6,7 +6,6 @@ in-process node. Bags are read with ``rosbags`` and ``mcap`` only, never with ou
 
 from __future__ import annotations
 
-import os
 import pathlib
 import signal
 import struct
@@ -285,25 +284,6 @@ def test_stop_service_finalises_and_reports_counts(nodes, ros_node, spin_until, 
     assert "/measurement 20" in response.message
     assert recorder.wait(10) == 0
     assert {k: len(v) for k, v in read_bag(bag).items()} == {"/measurement": 20, "/reference": 20}
-
-
-def _thread_nices(pid: int) -> list[int]:
-    return [os.getpriority(os.PRIO_PROCESS, int(tid)) for tid in os.listdir(f"/proc/{pid}/task")]
-
-
-@pytest.mark.ros
-@pytest.mark.parametrize("nice", [19, None])
-def test_every_thread_of_the_recorder_gives_way_to_the_loop(nodes, ros_node, spin_until,
-                                                             tmp_path, nice):
-    """``nice`` 19 is on every thread, those of DDS too; config/recorder.yaml's 0 keeps ours."""
-    params = {} if nice is None else {"nice": nice}
-    recorder = _start_recorder(nodes, tmp_path / "bag", **params)
-    _publish(ros_node, spin_until, 5)
-    _wait_count(recorder, 10)
-    nices = _thread_nices(recorder.pid)
-    assert len(nices) >= 4         # main, the take thread and Fast DDS's own
-    own = os.getpriority(os.PRIO_PROCESS, 0)
-    assert set(nices) == ({own} if nice is None else {max(own, nice)}), nices
 
 
 @pytest.mark.ros

@@ -172,27 +172,6 @@ def _on_sigint(signum, frame) -> None:
         raise KeyboardInterrupt
 
 
-def yield_cpu(nice: int) -> int:
-    """Run every thread of this process at nice ``nice`` or lower priority; return the count.
-
-    For a node that is no part of the loop (the recorder): on a busy machine the loop's nodes
-    then get the cores first (Linux nice is per thread, so each thread of /proc/self/task:
-    rclpy's, Fast DDS's and our own; threads started later inherit it). Only ever lowers the
-    priority, which needs no privilege; 0 changes nothing.
-    """
-    if nice <= 0:
-        return 0
-    changed = 0
-    for tid in os.listdir("/proc/self/task"):
-        try:
-            if os.getpriority(os.PRIO_PROCESS, int(tid)) < nice:
-                os.setpriority(os.PRIO_PROCESS, int(tid), nice)
-                changed += 1
-        except ProcessLookupError:      # a thread that has just ended
-            continue
-    return changed
-
-
 def freeze_start_up_heap() -> None:
     """Keep what start-up built (numpy, python-control, rclpy: ~130k objects) out of the GC.
 

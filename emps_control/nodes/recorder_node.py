@@ -25,7 +25,6 @@ from emps_control.nodes.process import (
     quiet_on_shutdown,
     run_node,
     spin_until_shutdown,
-    yield_cpu,
 )
 from emps_control.nodes.qos import SERVICE_QOS, subscription_qos
 from emps_control.nodes.raw_subscription import RawSubscription
@@ -85,7 +84,6 @@ class RecorderNode(Node):
             else:
                 self.recording.shutdown(0.0, 0.0)
             raise
-        yield_cpu(int(param("nice").value))     # every thread exists now (DDS, take)
 
     def _open_writer(self) -> BagWriter:
         output_dir = str(self.get_parameter("output_dir").value) or str(default_bag_path())

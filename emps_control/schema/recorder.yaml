@@ -27,8 +27,5 @@ recorder:
   progress_period: {type: double, read_only: true,
     description: "Log the message counts this often (steady time); 0 disables (s)",
     validation: {bounds<>: [0.0, 3600.0]}}
-  nice: {type: int, read_only: true,
-    description: "The recorder's threads run at this nice value (Linux): on a busy machine the loop's nodes get the cores first, so recording a realtime run costs its deadlines less (19; README, Performance). Not for lockstep: there the loop runs as fast as the cores allow and a niced recorder falls behind it. Only lowers the priority; 0 keeps the process's own (-)",
-    validation: {bounds<>: [0, 19]}}
   exit_on_stop: {type: bool, read_only: false,
     description: "Exit (code 0) shortly after ~/stop has finalised the bag (bool)"}
