@@ -301,7 +301,7 @@ def test_plant_applies_an_accepted_run_time_parameter_after_the_checks(rclpy_con
         assert result.successful and instance.loop.command_timeout == 0.01
         result, = instance.set_parameters([Parameter("disturbance.step_time", value=-1.0)])
         assert not result.successful and "disturbance.step_time" in result.reason
-        assert instance.load.time == 0.0
+        assert instance.loop.load.time == 0.0
     finally:
         _stop(instance)
 

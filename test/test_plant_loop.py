@@ -25,7 +25,9 @@ from emps_control.nodes.plant_loop import (
     LATE,
     MISS,
     REOFFER,
+    REOFFER_PERIOD,
     TICK,
+    WATCHDOG,
     PlantLoop,
     command_problem,
 )
@@ -42,8 +44,15 @@ def params():
     return p
 
 
-def _loop(params, mode="lockstep", command_timeout=0.003, drop=0.0, seed=0):
-    loop = PlantLoop(params, mode, command_timeout, drop, seed)
+def _settings(mode="lockstep", command_timeout=0.003, drop=0.0, seed=0, lockstep_timeout=0.05):
+    """Return the node's parameters the loop reads, by their schema names."""
+    return {"timing_mode": mode, "command_timeout": command_timeout,
+            "lockstep_timeout": lockstep_timeout, "fault.drop_measurement_fraction": drop,
+            "fault.seed": seed, "disturbance.step_force": 0.0, "disturbance.step_time": 0.0}
+
+
+def _loop(params, mode="lockstep", **kwargs):
+    loop = PlantLoop(params, _settings(mode, **kwargs))
     loop.reset(0)
     return loop
 
@@ -118,7 +127,7 @@ def test_an_invalid_command_is_counted_and_changes_nothing_else(params):
 def test_sample_0_is_offered_again_until_it_is_answered(params):
     """Start-up handshake: timer events re-offer sample 0, nothing steps, nothing is missed."""
     loop = _running(params)
-    decisions = [loop.on_timeout(0, k * 100 * MS, 1.0) for k in range(1, 51)]
+    decisions = [loop.on_timeout(0, k * 100 * MS) for k in range(1, 51)]
     assert all(d.action == REOFFER and not d.step for d in decisions)
     assert loop.counts.reoffers == 50 and loop.u_held == 0.0
     assert [i + 1 for i, d in enumerate(decisions) if d.report] == [1, 50]
@@ -146,7 +155,7 @@ def test_a_realtime_answer_closes_the_loop_without_stepping(params):
 def test_nothing_happens_while_not_running(params):
     """Events queued before a start (or after a stop) change nothing."""
     loop = _loop(params)
-    assert loop.on_timeout(0, MS, 1.0).action == IGNORE
+    assert loop.on_timeout(0, MS).action == IGNORE
     assert loop.on_tick(0, MS).action == IGNORE
     decision = loop.on_command(0, ["motor"], [1.0], 0, MS)
     assert decision.action == LATE and not decision.step and loop.u_held == 0.0
@@ -176,7 +185,7 @@ def test_late_commands_are_reported_at_the_first_and_every_thousandth(params):
 def test_a_lockstep_miss_holds_the_command_until_the_misses_span_command_timeout(params):
     """command_timeout 3 ms = 3 samples: misses 1 and 2 hold 2 V, the third zeroes it."""
     loop = _closed(params, u=2.0, command_timeout=0.003)
-    first, second, third, fourth = (loop.on_timeout(0, n * 50 * MS, 0.05) for n in range(1, 5))
+    first, second, third, fourth = (loop.on_timeout(0, n * 50 * MS) for n in range(1, 5))
     assert all(d.action == MISS and d.step for d in (first, second, third, fourth))
     assert not first.trip and not second.trip and first.report and not second.report
     assert third.trip == "no command for 3 sample(s), each within 0.05 s"
@@ -189,7 +198,7 @@ def test_a_lockstep_miss_holds_the_command_until_the_misses_span_command_timeout
 def test_a_lockstep_miss_after_the_held_command_holds_it(params):
     """A single miss holds the last command, and says so."""
     loop = _closed(params, u=2.0, command_timeout=0.003)
-    loop.on_timeout(0, 50 * MS, 0.05)
+    loop.on_timeout(0, 50 * MS)
     assert loop.u_held == 2.0 and not loop.tripped
     assert loop.watchdog == "holding the last command"
 
@@ -198,10 +207,10 @@ def test_an_answer_resets_the_run_of_misses(params):
     """Only misses in a row count towards the watchdog."""
     loop = _closed(params, u=2.0, command_timeout=0.003)
     for n in range(1, 3):
-        loop.on_timeout(0, n * 50 * MS, 0.05)
+        loop.on_timeout(0, n * 50 * MS)
     assert _answer(loop, 3, 200 * MS).action == ANSWER
     for n in range(1, 3):                    # two more misses: still below three in a row
-        assert not loop.on_timeout(0, (200 + n * 50) * MS, 0.05).trip
+        assert not loop.on_timeout(0, (200 + n * 50) * MS).trip
     assert loop.u_held == 2.0 and loop.counts.watchdog_trips == 0
 
 
@@ -209,7 +218,7 @@ def test_an_answer_to_the_current_sample_resumes_control_after_a_trip(params):
     """After a lockstep trip the answer to the current sample resumes control."""
     loop = _closed(params, u=2.0, command_timeout=0.003)
     for n in range(1, 4):
-        loop.on_timeout(0, n * 50 * MS, 0.05)
+        loop.on_timeout(0, n * 50 * MS)
     assert loop.tripped
     decision = _answer(loop, 4, 300 * MS, 1.5)
     assert decision.action == ANSWER and decision.resumed and decision.step
@@ -222,22 +231,22 @@ def test_trips_and_resumes_are_logged_with_their_sample(params):
     """The log lines tools parse (test_reliability's kill test): trip and resume, sample k."""
     loop = _closed(params, u=2.0, command_timeout=0.003)
     for k in range(1, 3):
-        loop.on_timeout(k, k * 50 * MS, 0.05)
-    trip = loop.on_timeout(3, 150 * MS, 0.05)
+        loop.on_timeout(k, k * 50 * MS)
+    trip = loop.on_timeout(3, 150 * MS)
     assert trip.publish_state and trip.warnings[0] == (
         "command watchdog at sample 3: no command for 3 sample(s), each within 0.05 s; motor "
         "torque commanded to zero until a command answers the current sample")
     loop.offer(4, 199 * MS)
     resume = loop.on_command(4 * TS, ["motor"], [1.0], 4, 200 * MS)
     assert resume.info == "command for the current sample 4 again: control resumed"
-    miss = loop.on_timeout(4, 250 * MS, 0.05)       # not the first, nor the 100th
+    miss = loop.on_timeout(4, 250 * MS)       # not the first, nor the 100th
     assert not miss.warnings and not miss.publish_state and not miss.info
 
 
 def test_a_realtime_timer_event_queued_before_the_loop_closed_is_ignored(params):
     """A realtime plant counts no lockstep misses."""
     loop = _closed(params, "realtime")
-    assert loop.on_timeout(0, MS, 0.05).action == IGNORE
+    assert loop.on_timeout(0, MS).action == IGNORE
     assert loop.counts.lockstep_misses == 0 and loop.counts.reoffers == 0
 
 
@@ -321,6 +330,52 @@ def test_before_a_trip_an_old_late_command_is_still_latched(params):
     assert old.action == LATE and loop.u_held == 3.0 and not loop.tripped
 
 
+# -- the node's timer, run-time parameters ---------------------------------------------------
+
+@pytest.mark.parametrize("lockstep_timeout, reoffer", [(1.0, REOFFER_PERIOD), (0.05, 0.05)])
+def test_the_watchdog_runs_until_the_realtime_clock_takes_over(params, lockstep_timeout,
+                                                               reoffer):
+    """Re-offers at most every REOFFER_PERIOD, then lockstep's watchdog or realtime's ticks."""
+    for mode, closed in (("lockstep", (WATCHDOG, lockstep_timeout)), ("realtime", (TICK, 1e-3))):
+        loop = _loop(params, mode, lockstep_timeout=lockstep_timeout)
+        assert loop.clock() is None                          # not started
+        loop.start(0, 0)
+        assert loop.clock() == (WATCHDOG, reoffer)           # the start-up handshake
+        loop.on_command(0, ["motor"], [1.0], 0, MS)
+        loop.close_loop(MS)
+        assert loop.clock() == closed
+        loop.reset(2 * MS)
+        assert loop.clock() == (WATCHDOG, reoffer)           # the handshake again
+        loop.stop()
+        assert loop.clock() is None
+
+
+def test_run_time_parameters_apply_at_once(params):
+    """The run-time parameters by their schema names; other names are not the loop's."""
+    loop = _running(params, command_timeout=0.003)
+    assert not loop.apply({"command_timeout": 0.02, "fault.drop_measurement_fraction": 0.5,
+                           "disturbance.step_force": 7.5, "disturbance.step_time": 0.25,
+                           "use_sim_time": True, "fault.seed": 9})
+    assert (loop.command_timeout, loop.drop_fraction, loop.fault_seed) == (0.02, 0.5, 0)
+    assert loop.load(0.25) == 7.5 and loop.load(0.2) == 0.0
+    assert loop.apply({"lockstep_timeout": 0.02})            # the watchdog runs: re-arm it
+    assert loop.lockstep_timeout == 0.02 and loop.clock() == (WATCHDOG, 0.02)
+
+
+def test_a_new_lockstep_timeout_re_arms_only_a_running_watchdog(params):
+    """Stopped, or on realtime's ticks, there is no watchdog to re-arm."""
+    assert not _loop(params).apply({"lockstep_timeout": 0.5})
+    assert not _closed(params, "realtime").apply({"lockstep_timeout": 0.5})
+    assert _running(params, "realtime").apply({"lockstep_timeout": 0.5})
+
+
+def test_the_load_step_comes_from_the_settings(params):
+    """disturbance.step_force from disturbance.step_time on (sim time)."""
+    settings = {**_settings(), "disturbance.step_force": -3.0, "disturbance.step_time": 0.5}
+    loop = PlantLoop(params, settings)
+    assert loop.load(0.499) == 0.0 and loop.load(0.5) == -3.0
+
+
 # -- lost measurements, latency, reset --------------------------------------------------------
 
 def test_lost_measurements_follow_the_offline_pattern(params):
@@ -380,14 +435,14 @@ def test_a_reset_starts_a_new_run_at_rest(params):
     """A reset: new run id, counters zero, nothing held, the handshake again."""
     loop = _closed(params, u=2.0, command_timeout=0.003)
     for n in range(1, 4):
-        loop.on_timeout(0, n * 50 * MS, 0.05)
+        loop.on_timeout(0, n * 50 * MS)
     loop.on_command(TS // 2, ["motor"], [1.0], 3, 200 * MS)
     run = loop.run_id
     loop.reset(300 * MS)
     assert loop.run_id != run and loop.counts == type(loop.counts)()
     assert not loop.tripped and not loop.closed and loop.u_held == 0.0
     assert loop.watchdog == "ok" and loop.latency.count == 0
-    assert loop.on_timeout(0, 301 * MS, 0.05).action == REOFFER     # the handshake again
+    assert loop.on_timeout(0, 301 * MS).action == REOFFER     # the handshake again
 
 
 def test_stop_holds_zero_volts_and_a_start_offers_again(params):
@@ -397,7 +452,7 @@ def test_stop_holds_zero_volts_and_a_start_offers_again(params):
     assert loop.u_held == 0.0 and not loop.running and loop.watchdog.startswith("inactive")
     assert loop.on_tick(0, MS).action == IGNORE
     loop.start(7, 2 * MS)
-    assert loop.on_timeout(0, 3 * MS, 0.05).action == REOFFER
+    assert loop.on_timeout(0, 3 * MS).action == REOFFER
 
 
 def test_the_state_values_carry_every_counter(params):
@@ -428,7 +483,7 @@ def test_the_sample_rate_is_samples_per_wall_second(params):
 def test_a_loop_that_cannot_work_is_refused(params, mode, change, message):
     """Unknown mode, an acausal realtime delay, a drifting period: refused, saying why."""
     with pytest.raises(ValueError, match=message):
-        PlantLoop(dataclasses.replace(params, **change), mode, 0.005, 0.0, 0)
+        PlantLoop(dataclasses.replace(params, **change), _settings(mode))
 
 
 # -- latency histogram ------------------------------------------------------------------------

@@ -19,10 +19,13 @@ import numpy as np
 
 from emps_control.nodes.latency import LatencyHistogram
 from emps_plant_sim.params import PlantParams
+from emps_plant_sim.simulator import LoadStep
 
 TIMING_MODES = ("lockstep", "realtime")
 LOCKSTEP, REALTIME = TIMING_MODES
 SENT_KEPT = 256         # samples whose publication time is kept for the latency of late commands
+REOFFER_PERIOD = 0.1    # s wall time between offers of the first sample until it is answered
+WATCHDOG = "watchdog"   # the node's timer of lockstep misses and re-offers (else TICK's)
 # Actions of a Decision: a command that is invalid, a re-sent answer, late (or early), the
 # answer to the current sample; a timer event that re-offers sample 0, misses a lockstep
 # sample, ticks the realtime clock, or comes too late to matter (queued before a transition).
@@ -97,12 +100,13 @@ class PlantLoop:
     """The stepping state of one plant: held command, watchdog, counters, handshake.
 
     ``k`` (the current, last published sample) is the simulator's and passed in; the loop's
-    own clock is sample ``k``'s stamp ``k * period_ns``. ``command_timeout`` and
-    ``drop_fraction`` may be changed at any time (run-time parameters).
+    own clock is sample ``k``'s stamp ``k * period_ns``. The run-time parameters may change at
+    any time (:meth:`apply`).
     """
 
-    def __init__(self, params: PlantParams, mode: str, command_timeout: float,
-                 drop_fraction: float, fault_seed: int):
+    def __init__(self, params: PlantParams, settings: dict):
+        """Check that the loop can work; ``settings``: the node's parameters (schema names)."""
+        mode = settings["timing_mode"]
         if mode not in TIMING_MODES:
             raise ValueError(f"timing_mode '{mode}': choose one of {', '.join(TIMING_MODES)}")
         if mode == REALTIME and params.command_delay < params.sample_period * (1 - 1e-9):
@@ -118,11 +122,44 @@ class PlantLoop:
         self.mode = mode
         self.sample_period = params.sample_period
         self.saturation = params.saturation
-        self.command_timeout = command_timeout
-        self.drop_fraction = drop_fraction
-        self.fault_seed = fault_seed
+        self.fault_seed = int(settings["fault.seed"])
+        self.load = LoadStep()
         self.running = False
+        self.apply(settings)
         self.reset(0)
+
+    def apply(self, values: dict) -> bool:
+        """Take the run-time parameters among ``values`` (schema names; others are not ours).
+
+        Return whether the node must re-arm its watchdog (a new ``lockstep_timeout`` while the
+        watchdog runs).
+        """
+        for name, value in values.items():
+            if name == "lockstep_timeout":
+                self.lockstep_timeout = float(value)
+            elif name == "command_timeout":
+                self.command_timeout = float(value)
+            elif name == "fault.drop_measurement_fraction":
+                self.drop_fraction = float(value)
+            elif name == "disturbance.step_force":
+                self.load = self.load._replace(force=float(value))
+            elif name == "disturbance.step_time":
+                self.load = self.load._replace(time=float(value))
+        clock = self.clock()
+        return "lockstep_timeout" in values and clock is not None and clock[0] == WATCHDOG
+
+    def clock(self) -> tuple[str, float] | None:
+        """Return the node's timer now (its kind, period in s of wall time); None if stopped.
+
+        The realtime sample clock (TICK) runs from the run's first answer; before it, and all
+        along in lockstep, the WATCHDOG (the re-offer period while sample 0 is unanswered).
+        """
+        if not self.running:
+            return None
+        if self.closed:
+            return (TICK, self.sample_period) if self.mode == REALTIME \
+                else (WATCHDOG, self.lockstep_timeout)
+        return WATCHDOG, min(REOFFER_PERIOD, self.lockstep_timeout)
 
     def reset(self, now: int) -> None:
         """Start a new run at rest (sample 0): new ``run`` id, counters zero, nothing held."""
@@ -214,7 +251,7 @@ class PlantLoop:
         return Decision(ANSWER, step=self.mode == LOCKSTEP, close=not self.closed,
                         resumed=resumed, info=self._resumed(resumed, k))
 
-    def on_timeout(self, k: int, now: int, lockstep_timeout: float) -> Decision:
+    def on_timeout(self, k: int, now: int) -> Decision:
         """Decide on the node's watchdog timer: re-offer sample 0 or (lockstep) miss a sample."""
         if not self.running:
             return Decision(IGNORE)
@@ -235,7 +272,7 @@ class PlantLoop:
         trip = ""
         if self._missed_in_row * self.sample_period >= self.command_timeout - 1e-12:
             trip = self._trip(f"no command for {self._missed_in_row} sample(s), each within "
-                              f"{lockstep_timeout:g} s", now)
+                              f"{self.lockstep_timeout:g} s", now)
         else:
             self.watchdog = HOLDING
         misses = self.counts.lockstep_misses
@@ -243,7 +280,7 @@ class PlantLoop:
         warnings = (self._tripped(trip, k),) if trip else ()
         if report:
             warnings += (f"no command for sample {k} (t = {k * self.sample_period:.6f} s) within "
-                         f"{lockstep_timeout:g} s: u = {self.u_held:g} V; {misses} miss(es)",)
+                         f"{self.lockstep_timeout:g} s: u = {self.u_held:g} V; {misses} miss(es)",)
         return Decision(MISS, step=True, trip=trip, report=report, warnings=warnings,
                         publish_state=bool(trip) or report)
 

@@ -11,6 +11,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Header
 
 from emps_control.nodes.messages import status_array
+from emps_control.nodes.stamps import stamp_of
 
 NAN = float("nan")
 
@@ -29,6 +30,14 @@ def truth_msg(stamp, t) -> JointState:
                       effort=[t.motor_torque, t.friction_torque, t.load_force])
 
 
-def state_msg(stamp, name: str, values: dict, ok: bool, message: str) -> DiagnosticArray:
-    """``plant_state``: one status, OK or WARN, with ``values`` as key-values (exact floats)."""
-    return status_array(name, message, values.items(), stamp, ok, hardware_id="emps_plant_sim")
+def state_msg(name: str, loop, sim, readers: dict) -> DiagnosticArray:
+    """``plant_state`` at the current sample: one status, OK or WARN (:meth:`PlantLoop.summary`).
+
+    Its key-values (exact floats) are the loop's, the simulator's position and load force and
+    ``readers``, the readers each writer has matched.
+    """
+    values = {**loop.values(), "samples": sim.samples, "time": sim.time,
+              "load_force": sim.load_force, **readers}
+    ok, message = loop.summary()
+    return status_array(name, message, values.items(), stamp_of(sim.samples * loop.period_ns),
+                        ok, hardware_id="emps_plant_sim")

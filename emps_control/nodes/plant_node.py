@@ -17,32 +17,23 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
 from emps_control.config import node_schema
-from emps_control.nodes import parameters, plant_loop
+from emps_control.nodes import parameters, plant_loop, qos
 from emps_control.nodes.acks import unacknowledged
 from emps_control.nodes.lifecycle import ManagedNode
 from emps_control.nodes.messages import listened, readers_key
 from emps_control.nodes.parameters import NodeStartError
-from emps_control.nodes.plant_loop import LOCKSTEP, PlantLoop, step_force_within_drive
+from emps_control.nodes.plant_loop import LOCKSTEP, TICK, PlantLoop, step_force_within_drive
 from emps_control.nodes.plant_messages import measurement_msg, state_msg, truth_msg
 from emps_control.nodes.process import quiet_on_shutdown, run_node
-from emps_control.nodes.qos import (
-    ACK_PACE,
-    LOOP_QOS,
-    LOOP_READ_QOS,
-    SERVICE_QOS,
-    STATE_QOS,
-    TRACE_QOS,
-)
 from emps_control.nodes.stall_guard import StallGuard
 from emps_control.nodes.stamps import ns_of, stamp_of
 from emps_plant_sim.params import PARAMETER_NAMES, PlantParamError, PlantParams
-from emps_plant_sim.simulator import LoadStep, PlantSimulator
+from emps_plant_sim.simulator import PlantSimulator
 
 NODE_NAME = "plant_sim"
 SCHEMA = node_schema(NODE_NAME)
 STATE_PERIOD = 0.5      # s wall time between plant_state messages
 AUTOSTART_POLL = 0.05   # s wall time between checks whether the loop is closed
-REOFFER_PERIOD = 0.1    # s wall time between offers of the first sample until it is answered
 
 
 class PlantSimNode(ManagedNode):
@@ -53,19 +44,13 @@ class PlantSimNode(ManagedNode):
 
     def __init__(self, **kwargs):
         super().__init__(NODE_NAME, **kwargs)
-        self.params = self._declare_parameters()
-        get = self.get_parameter
+        self.params, settings = self._declare_parameters()
         try:
-            self.loop = PlantLoop(self.params, get("timing_mode").value,
-                                  float(get("command_timeout").value),
-                                  float(get("fault.drop_measurement_fraction").value),
-                                  int(get("fault.seed").value))
+            self.loop = PlantLoop(self.params, settings)
         except ValueError as exc:
             raise NodeStartError(str(exc)) from None
-        self.load = LoadStep(float(get("disturbance.step_force").value),
-                             float(get("disturbance.step_time").value))
-        self._stall_guard = StallGuard(float(get("stall_timeout").value))
-        self.sim = self._watchdog = self._ticker = self._autostart_timer = None
+        self._stall_guard = StallGuard(float(settings["stall_timeout"]))
+        self.sim = self._loop_timer = self._autostart_timer = None
         self._active = False
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.add_post_set_parameters_callback(self._on_parameters_set)
@@ -78,17 +63,17 @@ class PlantSimNode(ManagedNode):
         self.sim = PlantSimulator(self.params)
         self.loop.reset(time.monotonic_ns())
         # No matched-event callbacks on these writers: see doc/nodes/plant_sim.md, "QoS".
-        self._pub_state = self.create_publisher(DiagnosticArray, "plant_state", STATE_QOS)
-        self._pub_measurement = self.create_publisher(JointState, "measurement", LOOP_QOS)
-        self._pub_truth = self.create_publisher(JointState, "ground_truth", TRACE_QOS)
-        self._pub_clock = (self.create_publisher(ClockMsg, "/clock", TRACE_QOS)
+        self._pub_state = self.create_publisher(DiagnosticArray, "plant_state", qos.STATE_QOS)
+        self._pub_measurement = self.create_publisher(JointState, "measurement", qos.LOOP_QOS)
+        self._pub_truth = self.create_publisher(JointState, "ground_truth", qos.TRACE_QOS)
+        self._pub_clock = (self.create_publisher(ClockMsg, "/clock", qos.TRACE_QOS)
                            if self.get_parameter("publish_clock").value else None)
         self._writers = [p for p in (self._pub_measurement, self._pub_truth, self._pub_clock)
                          if p is not None]
         self._sub_command = self.create_subscription(JointState, "command", self._on_command,
-                                                     LOOP_READ_QOS)
-        self.create_service(Trigger, "~/start", self._on_start, qos_profile=SERVICE_QOS)
-        self.create_service(Trigger, "~/reset", self._on_reset, qos_profile=SERVICE_QOS)
+                                                     qos.LOOP_READ_QOS)
+        self.create_service(Trigger, "~/start", self._on_start, qos_profile=qos.SERVICE_QOS)
+        self.create_service(Trigger, "~/reset", self._on_reset, qos_profile=qos.SERVICE_QOS)
         self.create_timer(STATE_PERIOD, self._on_state_timer, clock=self._steady)
         self._publish_state()
 
@@ -103,17 +88,16 @@ class PlantSimNode(ManagedNode):
         self.get_logger().info(
             f"ready: {self.loop.mode}, Ts = {self.params.sample_period:g} s, "
             f"{'autostart' if autostart else 'waiting for ~/start'}, "
-            f"load force {self.load.force:g} N from t = {self.load.time:g} s")
+            f"load force {self.loop.load.force:g} N from t = {self.loop.load.time:g} s")
 
     def deactivate(self) -> None:
         """Stop stepping and command zero torque; activate goes on from this sample."""
-        for timer in (self._ticker, self._watchdog, self._autostart_timer):
-            if timer is not None:
-                self.destroy_timer(timer)
-        self._ticker = self._watchdog = self._autostart_timer = None
-        self._stall_guard.cancel()
+        if self._autostart_timer is not None:
+            self.destroy_timer(self._autostart_timer)
+        self._autostart_timer = None
         self._active = False
         self.loop.stop()
+        self._run_clock()
         self._publish_state()
 
     def cleanup(self) -> None:
@@ -125,7 +109,7 @@ class PlantSimNode(ManagedNode):
     def _publish_sample(self, reoffer: bool = False) -> bool:
         """Set F_l(t_k), publish sample k (measurement unless lost, /clock, truth): if sent."""
         sim = self.sim
-        sim.load_force = self.load(sim.time)
+        sim.load_force = self.loop.load(sim.time)
         stamp = stamp_of(sim.samples * self.loop.period_ns)
         sent = self.loop.offer(sim.samples, time.monotonic_ns(), reoffer)
         if sent:
@@ -154,43 +138,34 @@ class PlantSimNode(ManagedNode):
             if not self.loop.running:
                 self._start()
 
-    def _start(self) -> None:
+    def _start(self) -> str:
+        """Start the run at the current sample; return (and log) what started."""
         self.loop.start(self.sim.samples, time.monotonic_ns())
         self._publish_state()        # the run id before the run's first sample
         self._offer_first_sample()
-        self.get_logger().info(f"started at sample {self.sim.samples} ({self.loop.mode})")
+        started = f"started at sample {self.sim.samples} ({self.loop.mode})"
+        self.get_logger().info(started)
+        return started
 
     def _offer_first_sample(self) -> None:
         """Offer the run's first sample until it is answered; the clock runs from the answer."""
-        if self._ticker is not None:
-            self.destroy_timer(self._ticker)
-            self._ticker = None
-        self._stall_guard.cancel()
+        self._run_clock()
         self._publish_sample(reoffer=True)
-        self._arm_watchdog(self._watchdog_period())
 
-    def _close_loop(self) -> None:
-        """Run the clock from the first answer: lockstep per command, realtime on its timer."""
-        self.loop.close_loop(time.monotonic_ns())
-        if self.loop.mode == LOCKSTEP:
-            self._arm_watchdog(self._watchdog_period())
-            return
-        self.destroy_timer(self._watchdog)
-        self._watchdog = None
-        self._ticker = self.create_timer(self.params.sample_period, self._on_tick,
-                                         clock=self._steady)
-        self._stall_guard.passed()
+    def _run_clock(self) -> None:
+        """Run the timer the loop asks for (:meth:`PlantLoop.clock`) afresh, or none.
 
-    def _watchdog_period(self, timeout: float | None = None) -> float:
-        """Lockstep timeout, or the shorter re-offer period while the loop is not closed."""
-        if timeout is None:
-            timeout = float(self.get_parameter("lockstep_timeout").value)
-        return timeout if self.loop.closed else min(REOFFER_PERIOD, timeout)
-
-    def _arm_watchdog(self, timeout: float) -> None:
-        if self._watchdog is not None:
-            self.destroy_timer(self._watchdog)
-        self._watchdog = self.create_timer(timeout, self._on_timeout, clock=self._steady)
+        The stall guard watches the realtime sample clock only.
+        """
+        if self._loop_timer is not None:
+            self.destroy_timer(self._loop_timer)
+        kind, period = self.loop.clock() or (None, 0.0)
+        self._loop_timer = None if kind is None else self.create_timer(
+            period, self._on_tick if kind == TICK else self._on_timeout, clock=self._steady)
+        if kind == TICK:
+            self._stall_guard.passed()
+        else:
+            self._stall_guard.cancel()
 
     def _act(self, decision) -> None:
         """Log what the loop says (invalid commands throttled), publish plant_state if asked."""
@@ -215,25 +190,25 @@ class PlantSimNode(ManagedNode):
         self._act(decision)
         if decision.action != plant_loop.ANSWER:
             return
-        if self.loop.mode == LOCKSTEP and k % ACK_PACE == 0:
+        if self.loop.mode == LOCKSTEP and k % qos.ACK_PACE == 0:
             self._pace_on_readers()     # may wait: the lockstep timeout counts from after it
         if decision.close:
-            self._close_loop()
+            self.loop.close_loop(time.monotonic_ns())
+            self._run_clock()
         elif self.loop.mode == LOCKSTEP:
-            self._watchdog.reset()
+            self._loop_timer.reset()
         if decision.step:
             self._advance()
 
     def _pace_on_readers(self) -> None:
         """Wait until every reliable reader has all we sent (see doc/nodes/plant_sim.md)."""
-        timeout = float(self.get_parameter("lockstep_timeout").value)
-        for line in unacknowledged(self._writers, timeout, self.context, self.sim.samples):
+        for line in unacknowledged(self._writers, self.loop.lockstep_timeout, self.context,
+                                   self.sim.samples):
             self.get_logger().warning(line, throttle_duration_sec=5.0)
 
     @quiet_on_shutdown
     def _on_timeout(self) -> None:
-        timeout = float(self.get_parameter("lockstep_timeout").value)
-        decision = self.loop.on_timeout(self.sim.samples, time.monotonic_ns(), timeout)
+        decision = self.loop.on_timeout(self.sim.samples, time.monotonic_ns())
         self._act(decision)
         if decision.step:
             self._advance()
@@ -258,8 +233,7 @@ class PlantSimNode(ManagedNode):
             return response
         if self._autostart_timer is not None:
             self._autostart_timer.cancel()
-        self._start()
-        response.message = f"started at sample {self.sim.samples} ({self.loop.mode})"
+        response.message = self._start()
         return response
 
     def _position(self) -> tuple[int, float]:
@@ -288,19 +262,17 @@ class PlantSimNode(ManagedNode):
             self._publish_state()
 
     def _publish_state(self) -> None:
-        sim = self.sim
-        values = {**self.loop.values(), "samples": sim.samples, "time": sim.time,
-                  "load_force": sim.load_force,
-                  **{readers_key(p.topic_name): p.get_subscription_count()
-                     for p in self._writers}}
-        self._pub_state.publish(state_msg(stamp_of(sim.samples * self.loop.period_ns),
-                                          self.get_fully_qualified_name(), values,
-                                          *self.loop.summary()))
+        readers = {readers_key(p.topic_name): p.get_subscription_count() for p in self._writers}
+        self._pub_state.publish(state_msg(self.get_fully_qualified_name(), self.loop, self.sim,
+                                          readers))
 
     # -- parameters -------------------------------------------------------------------------
 
-    def _declare_parameters(self) -> PlantParams:
-        """Declare the drive's parameters, then the node's, whose ranges follow from the drive."""
+    def _declare_parameters(self) -> tuple[PlantParams, dict]:
+        """Declare the drive's parameters, then the node's, whose ranges follow from the drive.
+
+        Return the drive and the node's parameters' values.
+        """
         defaults = parameters.node_defaults(SCHEMA, NodeStartError)
         drive = {name: defaults.pop(name) for name in PARAMETER_NAMES}
         parameters.declare_parameters(self, SCHEMA, drive, PlantParamError)
@@ -311,21 +283,12 @@ class PlantSimNode(ManagedNode):
             raise NodeStartError(str(exc)) from None
         parameters.declare_parameters(self, SCHEMA, defaults, PlantParamError,
                                       step_force_within_drive(params))
-        return params
+        return params, {name: self.get_parameter(name).value for name in defaults}
 
     def _on_parameters_set(self, changed) -> None:
-        """Post-set: apply the run-time parameters the schema (on-set) has accepted."""
-        for parameter in changed:
-            if parameter.name == "disturbance.step_force":
-                self.load = self.load._replace(force=float(parameter.value))
-            elif parameter.name == "disturbance.step_time":
-                self.load = self.load._replace(time=float(parameter.value))
-            elif parameter.name == "lockstep_timeout" and self._watchdog is not None:
-                self._arm_watchdog(self._watchdog_period(float(parameter.value)))
-            elif parameter.name == "command_timeout":
-                self.loop.command_timeout = float(parameter.value)
-            elif parameter.name == "fault.drop_measurement_fraction":
-                self.loop.drop_fraction = float(parameter.value)
+        """Post-set: the loop takes the run-time parameters the schema (on-set) has accepted."""
+        if self.loop.apply({parameter.name: parameter.value for parameter in changed}):
+            self._run_clock()
 
 
 def main(args=None) -> int:
