@@ -277,10 +277,13 @@ def test_the_realtime_watchdog_trips_after_command_timeout_of_wall_time(params):
     assert not loop.on_tick(0, 7 * MS).trip and loop.counts.watchdog_trips == 1
 
 
-def test_the_realtime_watchdog_waits_for_a_first_command(params):
-    """Before any command was accepted (closed by the handshake's answer only) it is armed."""
+def test_the_realtime_watchdog_counts_from_the_runs_first_answer(params):
+    """Sample 0 answered 50 ms after the start (the handshake): no trip until 5 ms after that."""
     loop = _running(params, "realtime", command_timeout=0.005)
-    assert loop.on_tick(0, 60 * MS).action == TICK and loop.counts.watchdog_trips == 0
+    assert loop.on_command(0, ["motor"], [1.0], 0, 50 * MS).close
+    loop.close_loop(50 * MS)
+    assert not loop.on_tick(0, 55 * MS).trip
+    assert loop.on_tick(0, 56 * MS).trip and loop.counts.watchdog_trips == 1
 
 
 def test_a_late_realtime_command_is_latched_if_newer_than_the_held_one(params):
@@ -310,14 +313,63 @@ def test_after_a_trip_only_a_command_within_command_timeout_resumes_control(para
     assert loop.u_held == 3.0 and not loop.tripped
 
 
-def test_once_the_current_sample_is_answered_another_command_for_it_is_late(params):
-    """Here after a command stamped ahead of the plant was latched (realtime latches newer)."""
+def test_once_the_current_sample_is_answered_another_command_for_it_is_not_applied(params):
+    """Realtime holds the answer to the current sample until its tick.
+
+    A second command stamped with it is a duplicate, one stamped ahead of the plant is late;
+    neither is held.
+    """
     loop = _closed(params, "realtime", u=2.0, command_timeout=0.005)
     loop.offer(1, MS)
     assert loop.on_command(TS, ["motor"], [1.0], 1, int(1.1 * MS)).action == ANSWER
-    assert loop.on_command(3 * TS, ["motor"], [3.0], 1, int(1.2 * MS)).action == LATE
-    again = loop.on_command(TS, ["motor"], [4.0], 1, int(1.3 * MS))
-    assert again.action == LATE and loop.u_held == 3.0
+    again = loop.on_command(TS, ["motor"], [4.0], 1, int(1.2 * MS))
+    ahead = loop.on_command(3 * TS, ["motor"], [3.0], 1, int(1.3 * MS))
+    assert (again.action, ahead.action) == (DUPLICATE, LATE) and not (again.step or ahead.step)
+    assert loop.u_held == 1.0
+    assert (loop.counts.duplicate_commands, loop.counts.late_commands) == (1, 1)
+
+
+def test_a_queued_command_of_the_run_before_a_reset_is_not_held(params):
+    """Stamped ahead of the new run (sample 4998 at sample 2): late and not latched.
+
+    Held, it would act at the next tick and every genuine late command after it would be older
+    than it, refused: the new run's late command for sample 1 is latched.
+    """
+    loop = _closed(params, "realtime", u=2.0, command_timeout=0.005)
+    loop.reset(10 * MS)
+    loop.offer(0, 10 * MS, reoffer=True)
+    assert loop.on_command(0, ["motor"], [1.0], 0, int(10.1 * MS)).close
+    loop.close_loop(int(10.1 * MS))
+    for k in (1, 2):
+        loop.on_tick(k - 1, (10 + k) * MS)
+        loop.offer(k, (10 + k) * MS)
+    old = loop.on_command(4998 * TS, ["motor"], [3.0], 2, int(12.2 * MS))
+    assert old.action == LATE and not old.step and loop.u_held == 1.0
+    late = loop.on_command(TS, ["motor"], [1.5], 2, int(12.3 * MS))
+    assert late.action == LATE and loop.u_held == 1.5
+
+
+def test_a_tick_queued_before_a_reset_does_not_step_the_handshake(params):
+    """~/reset destroys the ticker; a tick already queued is ignored until the loop closes."""
+    loop = _closed(params, "realtime", u=2.0, command_timeout=0.005)
+    loop.reset(5 * MS)
+    loop.offer(0, 5 * MS, reoffer=True)
+    tick = loop.on_tick(0, 60 * MS)
+    assert tick.action == IGNORE and not tick.step and not tick.trip
+    assert loop.counts.deadline_misses == 0 and loop.max_tick_gap == 0.0
+
+
+def test_a_realtime_start_after_a_stop_closes_on_the_answer_to_its_first_sample(params):
+    """Stopped after sample 0 was answered, before its tick, then started again at sample 0.
+
+    The answer to it closes the run's loop: no duplicate of the one the stop dropped.
+    """
+    loop = _closed(params, "realtime", u=2.0)
+    loop.stop()
+    loop.start(0, 2 * MS)
+    loop.offer(0, 2 * MS, reoffer=True)
+    answer = loop.on_command(0, ["motor"], [1.5], 0, 3 * MS)
+    assert answer.action == ANSWER and answer.close and loop.u_held == 1.5
 
 
 def test_before_a_trip_an_old_late_command_is_still_latched(params):

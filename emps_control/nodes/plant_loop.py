@@ -175,7 +175,6 @@ class PlantLoop:
         self.max_tick_gap = 0.0  # s, longest time between two realtime ticks
         self._sent: dict[int, int] = {}   # sample stamp ns -> monotonic ns of its measurement
         self._drop_rng = np.random.default_rng(self.fault_seed)
-        self._armed = False      # a command was accepted since start / reset
         self._last_command = now
         self._missed_in_row = 0
         self._u_stamp_ns = -1
@@ -191,8 +190,8 @@ class PlantLoop:
 
     def stop(self) -> None:
         """Stop stepping and hold 0 V (zero torque); a start goes on from the same sample."""
-        self.running = self.closed = self._armed = False
-        self.u_held = 0.0
+        self.running = self.closed = False
+        self.u_held, self._u_stamp_ns = 0.0, -1   # nothing held: the start's answer is new
         self.watchdog = "inactive, u_servo = 0 V"
 
     def offer(self, k: int, now: int, reoffer: bool = False) -> bool:
@@ -224,21 +223,24 @@ class PlantLoop:
                 f"invalid command rejected (stamp {stamp_ns * 1e-9:.6f} s): {problem}; "
                 f"{self.counts.invalid_commands} so far",))
         if stamp_ns == self._u_stamp_ns:
-            self.counts.duplicate_commands += 1     # an answer re-sent for a re-offered sample
+            # An answer re-sent for a re-offered sample, or a second one for the sample held
+            # (never newer than the current sample: answered, it is the held one).
+            self.counts.duplicate_commands += 1
             return Decision(DUPLICATE)
         sent = self._sent.pop(stamp_ns, None)
         if sent is not None:
             self.latency.add((now - sent) * 1e-9)
         current = k * self.period_ns
-        if not self.running or stamp_ns != current or self._answered:
+        if not self.running or stamp_ns != current:
             self.counts.late_commands += 1
             late = self.counts.late_commands
-            # Realtime holds the latest command: a late one still replaces an older one
-            # (after a watchdog trip only if it answers a sample at most command_timeout old:
-            # a stale queued command does not resume control).
+            # Realtime holds the latest command: a late one still replaces an older one, never
+            # one stamped ahead of the plant (of a run before a reset), and after a watchdog
+            # trip only if it answers a sample at most command_timeout old (a stale queued
+            # command does not resume control).
             fresh = current - stamp_ns <= self.command_timeout * 1e9
             resumed = False
-            if self.running and self.mode == REALTIME and stamp_ns > self._u_stamp_ns \
+            if self.running and self.mode == REALTIME and self._u_stamp_ns < stamp_ns < current \
                     and (fresh or not self.tripped):
                 resumed = self._accept(u, stamp_ns, now)
             report = late == 1 or late % 1000 == 0
@@ -286,7 +288,7 @@ class PlantLoop:
 
     def on_tick(self, k: int, now: int) -> Decision:
         """Decide on a realtime tick: step with the latched command, check the watchdog."""
-        if not self.running:          # queued before deactivate
+        if not self.closed:           # queued before deactivate or reset (stopped the ticks)
             return Decision(IGNORE)
         if self._last_tick is not None:
             self.max_tick_gap = max(self.max_tick_gap, (now - self._last_tick) * 1e-9)
@@ -296,8 +298,7 @@ class PlantLoop:
             if not self.tripped:
                 self.watchdog = HOLDING
         trip = ""
-        if self._armed and not self.tripped \
-                and (now - self._last_command) * 1e-9 > self.command_timeout:
+        if not self.tripped and (now - self._last_command) * 1e-9 > self.command_timeout:
             trip = self._trip(f"no valid command for more than {self.command_timeout:g} s", now)
         return Decision(TICK, step=True, trip=trip, publish_state=bool(trip),
                         warnings=(self._tripped(trip, k),) if trip else ())
@@ -351,7 +352,6 @@ class PlantLoop:
         self.u_held, self._u_stamp_ns = u, stamp_ns
         self._missed_in_row = 0
         self._last_command = now
-        self._armed = True
         resumed, self.tripped = self.tripped, False
         self.watchdog = "ok"
         return resumed
