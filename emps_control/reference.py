@@ -373,14 +373,41 @@ def build_profile(name: str | None, params: dict) -> Profile:
     return _reversal(motion, ts)
 
 
+@dataclasses.dataclass(frozen=True)
+class ProfileRun:
+    """One run of ``profile`` from sample ``k_start``, starting at rest at ``hold`` (m).
+
+    The reference generator's rule for a run started by ``~/start``, which its offline twin
+    :class:`StartedProfile` follows to the bit: the profile's time is ``(k - k_start) * Ts`` of
+    whole samples (not ``t - start``, which rounds differently), and a run starts where the
+    last ended: its positions are offset by ``hold - start_position`` (a reversal ends 2e-18 m
+    off its start).
+    """
+
+    profile: Profile
+    k_start: int
+    hold: float
+
+    @property
+    def offset(self) -> float:
+        """Return what is added to the profile's positions (m)."""
+        return self.hold - self.profile.start_position
+
+    @property
+    def end_hold(self) -> float:
+        """Return the rest position after the run (m): where the next one starts."""
+        return self.profile.end_position + self.offset
+
+    def time(self, k: int, sample_period: float) -> float:
+        """Return the profile's time at sample ``k`` (s)."""
+        return (k - self.k_start) * sample_period
+
+
 class StartedProfile:
     """A profile run again from each of ``starts`` (s), holding in between.
 
-    As the reference generator does when ``~/start`` is called repeatedly, to the bit: the
-    profile's time is ``(k - k_start) * Ts`` of whole samples (not ``t - start``, which rounds
-    differently), and each run starts from where the last ended (its positions offset by
-    ``hold - start_position``, as ``ReferenceSchedule``; a reversal ends 2e-18 m off its start).
-    Before the first start it holds the profile's start state.
+    As the reference generator does when ``~/start`` is called repeatedly, to the bit (each a
+    :class:`ProfileRun`). Before the first start it holds the profile's start state.
     """
 
     def __init__(self, profile: Profile, starts):
@@ -389,10 +416,10 @@ class StartedProfile:
         self.start_samples = sorted(round(float(t) / ts) for t in starts)
         self.starts = [k * ts for k in self.start_samples]
         self.duration = (self.starts[-1] if self.starts else 0.0) + profile.duration
-        self.offsets, hold = [], profile.start_position
-        for _ in self.start_samples:
-            self.offsets.append(hold - profile.start_position)
-            hold = profile.end_position + self.offsets[-1]
+        self.runs, hold = [], profile.start_position
+        for k in self.start_samples:
+            self.runs.append(ProfileRun(profile, k, hold))
+            hold = self.runs[-1].end_hold
 
     def sample(self, t: float) -> ReferenceSample:
         """Return the reference at ``t``: the profile since the last start at or before it."""
@@ -400,5 +427,6 @@ class StartedProfile:
         index = bisect.bisect_right(self.start_samples, k) - 1
         if index < 0:
             return self.profile.sample(-1.0)
-        ref = self.profile.sample((k - self.start_samples[index]) * self.sample_period)
-        return ref._replace(position=ref.position + self.offsets[index])
+        run = self.runs[index]
+        ref = self.profile.sample(run.time(k, self.sample_period))
+        return ref._replace(position=ref.position + run.offset)

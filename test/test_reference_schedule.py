@@ -16,7 +16,7 @@ from emps_control.nodes.reference_schedule import (
     ReferenceSchedule,
 )
 from emps_control.nodes.supervisor import REJECT, REPEAT, RESET
-from emps_control.reference import build_profile
+from emps_control.reference import ProfileRun, build_profile
 
 PERIOD_NS = 1_000_000
 
@@ -212,3 +212,18 @@ def test_the_offline_restarted_profile_is_the_generator_to_the_bit(profile):
         got = (sample.now.position + sample.offset, sample.now.velocity, sample.now.acceleration,
                jerk)
         assert got == tuple(offline.sample(k * ts)), k
+
+
+def test_a_run_counts_whole_samples_from_its_start_and_starts_where_the_last_ended(profile):
+    """ProfileRun, the generator's run and its offline twin's, on its own.
+
+    Time (k - k_start) * Ts (k * Ts - k_start * Ts rounds off: 1.0000000000000009 ms after
+    k_start 123), positions offset from the rest position the run starts at.
+    """
+    ts = profile.sample_period
+    run = ProfileRun(profile, 123, hold=0.25)
+    assert run.time(124, ts) == 0.001 and run.time(123 + 400, ts) == 400 * ts
+    assert run.offset == 0.25 - profile.start_position
+    assert run.end_hold == profile.end_position + run.offset
+    again = ProfileRun(profile, 9000, run.end_hold)
+    assert again.offset == run.end_hold - profile.start_position

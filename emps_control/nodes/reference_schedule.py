@@ -15,7 +15,7 @@ import dataclasses
 import math
 
 from emps_control.nodes.supervisor import REJECT, REPEAT, RESET, SampleSupervisor
-from emps_control.reference import Profile, ReferenceSample
+from emps_control.reference import Profile, ProfileRun, ReferenceSample
 
 IDLE, RUNNING, DONE = "idle", "running", "done"
 STARTED, ENDED = "started", "ended"
@@ -56,14 +56,18 @@ class ReferenceSchedule:
         self.autostart = autostart
         self.supervisor = SampleSupervisor(period_ns)
         self.state = IDLE
-        self.k_start: int | None = None      # sample the running (or last) profile started at
+        self.run: ProfileRun | None = None   # the running (or last) run of a profile
         self.hold = profile.start_position   # position at rest (m)
         self.pending_profile: Profile | None = None
         self._start_requested = False
-        self._offset = 0.0       # profile positions are relative to where the last one ended
         self._next_k: int | None = None      # first sample not yet sent (None: a new run)
         self.last_k: int | None = None       # sample of the last measurement answered
         self.rejected_stamps = 0             # measurements not answered (stamp rule)
+
+    @property
+    def k_start(self) -> int | None:
+        """Return the sample the running (or last) profile started at."""
+        return self.run.k_start if self.run is not None else None
 
     def sample_of(self, ns: int) -> tuple[int, bool]:
         """Return the sample nearest to stamp ``ns`` and whether ``ns`` is exactly on it."""
@@ -92,7 +96,7 @@ class ReferenceSchedule:
         events: list[tuple[str, int]] = []
         self.last_k = k
         if decision.action == RESET:
-            self.state, self.k_start, self._offset = IDLE, None, 0.0
+            self.state, self.run = IDLE, None
             self.hold = self.profile.start_position
             self._next_k = None
         first = k if self._next_k is None else max(self._next_k, k)
@@ -117,18 +121,18 @@ class ReferenceSchedule:
             if self.pending_profile is not None:
                 self.profile, self.pending_profile = self.pending_profile, None
             self._start_requested = False
-            self.k_start = k
-            self._offset = self.hold - self.profile.start_position
+            self.run = ProfileRun(self.profile, k, self.hold)
             self.state = RUNNING
             events.append((STARTED, k))
         if self.state != RUNNING:
             rest = ReferenceSample(self.hold, 0.0, 0.0, 0.0)
             return Sample(k, rest, rest, 0.0)
-        tau = (k - self.k_start) * self.sample_period
-        sample = Sample(k, self.profile.sample(tau), self.profile.sample(tau + self.sample_period),
-                        self._offset)
-        if tau >= self.profile.duration:
+        run = self.run
+        tau = run.time(k, self.sample_period)
+        sample = Sample(k, run.profile.sample(tau), run.profile.sample(tau + self.sample_period),
+                        run.offset)
+        if tau >= run.profile.duration:
             self.state = DONE
-            self.hold = self.profile.end_position + self._offset
+            self.hold = run.end_hold
             events.append((ENDED, k))
         return sample
