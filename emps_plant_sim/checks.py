@@ -16,6 +16,19 @@ def is_finite_number(value) -> bool:
             and math.isfinite(value))
 
 
+def whole_nanoseconds(seconds: float, name: str = "sample_period") -> int:
+    """Return ``seconds`` as integer nanoseconds; ValueError unless it is a whole number of them.
+
+    The loop's stamps are integer nanoseconds, sample k's exactly k periods: a period off the
+    nanosecond grid would make them drift from the sim time.
+    """
+    ns = round(seconds * 1e9)
+    if abs(ns * 1e-9 - seconds) > 1e-15:
+        raise ValueError(f"{name} {seconds!r} s is not a whole number of nanoseconds (stamps "
+                         "would drift)")
+    return ns
+
+
 class ParameterError(ValueError):
     """A parameter breaks a rule; the message names the parameter, its value and the rule."""
 

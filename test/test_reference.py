@@ -14,7 +14,7 @@ from emps_control.reference import (
     build_profile,
     velocity_transition,
 )
-from emps_plant_sim.checks import ParameterError
+from emps_plant_sim.checks import ParameterError, whole_nanoseconds
 from emps_plant_sim.params import PlantParamError
 
 BASE = {
@@ -298,6 +298,19 @@ def test_reference_and_plant_parameter_errors_read_alike():
     for error in errors:
         assert isinstance(error, ParameterError) and isinstance(error, ValueError)
         assert error.rule == "must be > 0"
+
+
+@pytest.mark.parametrize("seconds, ns", [(0.001, 1_000_000), (1e-6, 1000), (0.0125, 12_500_000)])
+def test_a_sample_period_on_the_nanosecond_grid_is_its_nanoseconds(seconds, ns):
+    """The one rule of the plant's and the generator's sample_period: integer stamps."""
+    assert whole_nanoseconds(seconds) == ns
+
+
+def test_a_sample_period_off_the_nanosecond_grid_is_refused_saying_so():
+    """Its stamps k * period_ns would drift from the sim time k * Ts."""
+    with pytest.raises(ValueError, match=r"^sample_period 0.0010000000001 s is not a whole "
+                       r"number of nanoseconds \(stamps would drift\)$"):
+        whole_nanoseconds(1.0000000001e-3)
 
 
 @pytest.mark.parametrize("name", MOVING)

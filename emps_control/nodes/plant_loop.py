@@ -18,6 +18,7 @@ import uuid
 import numpy as np
 
 from emps_control.nodes.latency import LatencyHistogram
+from emps_plant_sim.checks import whole_nanoseconds
 from emps_plant_sim.params import PlantParams
 from emps_plant_sim.simulator import LoadStep
 
@@ -115,10 +116,7 @@ class PlantLoop:
             raise ValueError(f"timing_mode realtime needs amplifier.command_delay >= "
                              f"sample_period ({params.sample_period:g} s), got "
                              f"{params.command_delay:g} s")
-        self.period_ns = round(params.sample_period * 1e9)
-        if abs(self.period_ns * 1e-9 - params.sample_period) > 1e-15:
-            raise ValueError(f"sample_period {params.sample_period!r} s is not a whole number "
-                             "of nanoseconds (stamps would drift)")
+        self.period_ns = whole_nanoseconds(params.sample_period)
         self.mode = mode
         self.sample_period = params.sample_period
         self.saturation = params.saturation

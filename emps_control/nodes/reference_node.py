@@ -40,6 +40,7 @@ from emps_control.reference import (
     ReferenceSample,
     build_profile,
 )
+from emps_plant_sim.checks import whole_nanoseconds
 from emps_plant_sim.params import PlantParamError
 
 NODE_NAME = "reference_generator"
@@ -71,15 +72,12 @@ class ReferenceNode(Node):
         super().__init__(NODE_NAME, **kwargs)
         self._declare_parameters()
         self._flat = {name: self.get_parameter(name).value for name in self._names}
+        self.sample_period = float(self._flat["sample_period"])
         try:
             profile = build_profile(None, self._flat)
-        except ReferenceParamError as exc:
+            self.period_ns = whole_nanoseconds(self.sample_period)
+        except ValueError as exc:       # a ReferenceParamError too
             raise NodeStartError(str(exc)) from None
-        self.sample_period = float(self._flat["sample_period"])
-        self.period_ns = round(self.sample_period * 1e9)
-        if abs(self.period_ns * 1e-9 - self.sample_period) > 1e-15:
-            raise NodeStartError(f"sample_period {self.sample_period!r} s is not a whole "
-                                     "number of nanoseconds")
         self.schedule = ReferenceSchedule(profile, self.period_ns,
                                           bool(self.get_parameter("autostart").value))
         self._off_grid_warned = False
