@@ -11,6 +11,7 @@ import dataclasses
 
 import numpy as np
 
+from emps_plant_sim.faults import MeasurementLoss
 from emps_plant_sim.params import PlantParams
 from emps_plant_sim.simulator import LoadStep, PlantSimulator
 
@@ -83,19 +84,18 @@ def load_force_of(scenario: str):
 def measurement_drops(fraction: float, seed: int = 0):
     """Return ``lost(k)``: the seeded pattern of lost measurements of the plant's fault mode.
 
-    Exactly the plant node's ``fault.drop_measurement_fraction`` / ``fault.seed``: one uniform
-    number of ``numpy.random.default_rng(seed)`` per sample k >= 1, in order; sample k is lost
-    if it is below ``fraction``. Sample 0 (the start-up handshake) is never lost.
+    Exactly the plant node's ``fault.drop_measurement_fraction`` / ``fault.seed``
+    (:class:`~emps_plant_sim.faults.MeasurementLoss`), asked for any sample in any order.
     """
     if not 0.0 <= fraction <= 1.0:
         raise ValueError(f"drop fraction {fraction!r} must be in [0, 1]")
-    rng = np.random.default_rng(seed)
-    draws: list[float] = [1.0]
+    loss = MeasurementLoss(seed)
+    pattern: list[bool] = []
 
     def lost(k: int) -> bool:
-        while len(draws) <= k:
-            draws.append(float(rng.random()))
-        return k > 0 and draws[k] < fraction
+        while len(pattern) <= k:
+            pattern.append(loss.lost(len(pattern), fraction))
+        return pattern[k]
 
     return lost
 

@@ -15,10 +15,9 @@ import dataclasses
 import math
 import uuid
 
-import numpy as np
-
 from emps_control.nodes.latency import LatencyHistogram
 from emps_plant_sim.checks import whole_nanoseconds
+from emps_plant_sim.faults import MeasurementLoss
 from emps_plant_sim.params import PlantParams
 from emps_plant_sim.simulator import LoadStep
 
@@ -172,7 +171,7 @@ class PlantLoop:
         self.rate = 0.0
         self.max_tick_gap = 0.0  # s, longest time between two realtime ticks
         self._sent: dict[int, int] = {}   # sample stamp ns -> monotonic ns of its measurement
-        self._drop_rng = np.random.default_rng(self.fault_seed)
+        self._loss = MeasurementLoss(self.fault_seed)
         self._last_command = now
         self._missed_in_row = 0
         self._u_stamp_ns = -1
@@ -195,11 +194,11 @@ class PlantLoop:
     def offer(self, k: int, now: int, reoffer: bool = False) -> bool:
         """Sample ``k`` is published now: whether its measurement goes out (or is lost).
 
-        The fault mode draws one number per sample k >= 1, in order, as
-        ``scenario.measurement_drops``; a re-offer draws none and is never lost.
+        The fault mode's :class:`~emps_plant_sim.faults.MeasurementLoss`; a re-offer draws no
+        number of it and is never lost.
         """
         self._answered = False
-        if not reoffer and k > 0 and self._drop_rng.random() < self.drop_fraction:
+        if not reoffer and self._loss.lost(k, self.drop_fraction):
             self.counts.dropped_measurements += 1
             return False
         self._sent[k * self.period_ns] = now
