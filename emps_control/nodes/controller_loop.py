@@ -124,9 +124,13 @@ class ControllerLoop:
         run = self.supervisor.run
         self.supervisor = SampleSupervisor(self.period_ns)
         self.supervisor.run = run
+        self.chain = ReferenceChain(self.period_ns)
+        self._drop_pending()
+
+    def _drop_pending(self) -> None:
+        """Drop the pending messages and the last sample stepped: the loop starts afresh."""
         self._meas: dict = {}     # stamp ns -> (motor velocity, carriage position) or None
         self._refs: dict = {}     # stamp ns -> (ReferenceSample, next point) or None: rejected
-        self.chain = ReferenceChain(self.period_ns)
         self.last_step_ns: int | None = None
         self._last_command: float | None = None
         self.safe_stop = False
@@ -188,8 +192,7 @@ class ControllerLoop:
         parsed, problem = reference_values(names, points, self.period_ns, limits,
                                            self.chain.expected(ns))
         if problem:
-            self._reject(out, "references", f"reference at {ns * 1e-9:.6f} s: {problem}; "
-                         "using the predicted / held reference")
+            self._substitute(out, ns, problem)
             if ns not in self._refs:
                 self._refs[ns] = None         # the substitute is chosen when the sample steps
         else:
@@ -226,6 +229,11 @@ class ControllerLoop:
         out.rejected.append(f"rejected {reason} ({self.rejected[what]} {what} so far)")
         return out
 
+    def _substitute(self, out: Outcome, ns: int, problem: str) -> None:
+        """Reject the reference of sample ``ns``: it steps with the predicted / held one."""
+        self._reject(out, "references", f"reference at {ns * 1e-9:.6f} s: {problem}; "
+                     "using the predicted / held reference")
+
     def _plant_reset(self, out: Outcome, limits: dict) -> None:
         """Start over: a new plant run begins at ``out.ns`` (see :class:`SampleSupervisor`)."""
         self.resets += 1
@@ -233,13 +241,8 @@ class ControllerLoop:
         self.controller.reset(keep_adapted=keep)
         # What is pending belongs to the old run (the new run's references come after its
         # first measurement, or again when the plant re-offers it).
-        self._meas.clear()
-        self._refs.clear()
+        self._drop_pending()
         self.chain.expect = None
-        self.last_step_ns = None
-        self._last_command = None
-        self._bad_run = 0
-        self.safe_stop = False
         out.notes.append(
             f"new plant run at {out.ns * 1e-9:.6f} s (a reset or restart the plant announced, "
             f"or a confirmed clock jump back): observer and friction filter reset, adapted "
@@ -271,8 +274,7 @@ class ControllerLoop:
         previous, self.last_step_ns = self.last_step_ns, ns
         ref, problem = self.chain.use(ns, entry)
         if problem:
-            self._reject(out, "references", f"reference at {ns * 1e-9:.6f} s: {problem}; "
-                         "using the predicted / held reference")
+            self._substitute(out, ns, problem)
         limit = int(limits["limits.max_prediction_samples"])
         keep = bool(limits["resync.keep_adapted"])
         controller = self.controller
