@@ -35,14 +35,12 @@ import scipy.linalg
 from emps_plant_sim.model import LinearModel, linear_model
 from emps_plant_sim.params import PlantParams
 
-from .config import node_schema
-from .friction_model import ControllerParamError
+from .controller_schema import SCHEMA, ControllerParamError
 
 _LQR_KEYS = ("position_tolerance", "twist_tolerance", "motor_velocity_tolerance",
              "screw_velocity_tolerance", "torque_tolerance", "control_tolerance")
 _LQE_KEYS = ("motor_torque_noise", "load_torque_noise", "disturbance_noise", "tacho_noise",
              "encoder_noise")
-SCHEMA = node_schema("controller")
 _NAMES = ("sample_period", "design_delay", "disturbance_bandwidth_scale",
           *(f"lqr.{k}" for k in _LQR_KEYS), *(f"lqe.{k}" for k in _LQE_KEYS))
 # Observer state: the plant's five states, the disturbance x_d and the previous command.

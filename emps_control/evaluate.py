@@ -14,7 +14,7 @@ import numpy as np
 
 from . import compensation
 from .cli import write_outputs
-from .friction_model import ControllerParamError
+from .controller_schema import ControllerParamError
 from .metrics import METRIC_KEYS
 from .reference import ReferenceParamError
 from .scenario import SCENARIOS, Setup, load_force_of, metrics, run

@@ -5,17 +5,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
-from emps_plant_sim.checks import ParameterError
-
-from .config import node_schema
-
-SCHEMA = node_schema("controller")
-
-
-class ControllerParamError(ParameterError):
-    """A controller parameter breaks a rule of its schema (the friction model's, the design's)."""
-
-    owner = "controller"
+from .controller_schema import SCHEMA, ControllerParamError
 
 
 @dataclasses.dataclass(frozen=True)

@@ -5,7 +5,8 @@ import math
 
 import pytest
 
-from emps_control.friction_model import ControllerParamError, FrictionModel, FrictionModelParams
+from emps_control.controller_schema import ControllerParamError
+from emps_control.friction_model import FrictionModel, FrictionModelParams
 
 TS = 1e-3
 RES = 1.25e-6

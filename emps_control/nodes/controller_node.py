@@ -17,11 +17,9 @@ from std_srvs.srv import SetBool, Trigger
 from trajectory_msgs.msg import JointTrajectory
 
 from emps_control.config import load_plant_params, node_schema
+from emps_control.controller_schema import ControllerParamError
 from emps_control.design import DesignError, DesignParamError, DesignSettings, design
-from emps_control.friction_model import (
-    ControllerParamError,
-    FrictionModelParams,
-)
+from emps_control.friction_model import FrictionModelParams
 from emps_control.nodes import friction_switch, parameters
 from emps_control.nodes.controller_loop import ControllerLoop, Outcome
 from emps_control.nodes.lifecycle import ManagedNode
