@@ -90,6 +90,14 @@ class RigParams(_Fields):
         return self.viscous * v + coulomb + self.offset
 
 
+def _known(path, params: dict, known: set) -> dict:
+    """Return ``params`` of the file ``path`` if every key is a ``known`` rig parameter."""
+    unknown = sorted(set(params) - known)
+    if unknown:
+        raise ValueError(f"{path}: unknown rig parameter(s): {', '.join(unknown)}")
+    return params
+
+
 def load_rig_config(params_files=()) -> dict:
     """Flat ``config/rig.yaml`` parameters, updated by identified parameter files.
 
@@ -101,17 +109,9 @@ def load_rig_config(params_files=()) -> dict:
     flat = load_config("rig", NODE)
     known = set(flat) | {f"lqg.{k}" for k in _BREAKAWAY_KEYS}
     for path in params_files or ():
-        found = {}
-        own = load_params(path, NODE)
-        unknown = sorted(set(own) - known)
-        if unknown:
-            raise ValueError(f"{path}: unknown rig parameter(s): {', '.join(unknown)}")
-        found.update(own)
-        identified = {k: v for k, v in load_params(path, "plant_sim").items()
-                      if k.startswith("rig.")}
-        unknown = sorted(set(identified) - known)
-        if unknown:
-            raise ValueError(f"{path}: unknown rig parameter(s): {', '.join(unknown)}")
+        found = dict(_known(path, load_params(path, NODE), known))
+        identified = _known(path, {k: v for k, v in load_params(path, "plant_sim").items()
+                                   if k.startswith("rig.")}, known)
         found.update(identified)
         if identified:
             controller = load_params(path, "controller")

@@ -210,6 +210,11 @@ def test_params_file_without_rig_keys_is_an_error(tmp_path, capsys):
     path.write_text("rig:\n  ros__parameters:\n    rig:\n      masss: 1.0\n", encoding="utf-8")
     with pytest.raises(ValueError, match="unknown rig parameter"):
         rig_params.load_rig_config([path])
+    # ... as a misspelt rig.* key of what emps_identify writes under plant_sim.
+    path.write_text("plant_sim:\n  ros__parameters:\n    rig:\n      masss: 1.0\n",
+                    encoding="utf-8")
+    with pytest.raises(ValueError, match=r"unknown rig parameter\(s\): rig\.masss$"):
+        rig_params.load_rig_config([path])
     assert rig.main(["--data", str(tmp_path / "absent.csv")]) == 2
     assert "error" in capsys.readouterr().err
 
