@@ -15,14 +15,17 @@ import dataclasses
 import math
 import uuid
 
-import numpy as np
-
 from emps_control.nodes.latency import LatencyHistogram
+from emps_plant_sim.checks import whole_nanoseconds
+from emps_plant_sim.faults import MeasurementLoss
 from emps_plant_sim.params import PlantParams
+from emps_plant_sim.simulator import LoadStep
 
 TIMING_MODES = ("lockstep", "realtime")
 LOCKSTEP, REALTIME = TIMING_MODES
 SENT_KEPT = 256         # samples whose publication time is kept for the latency of late commands
+REOFFER_PERIOD = 0.1    # s wall time between offers of the first sample until it is answered
+WATCHDOG = "watchdog"   # the node's timer of lockstep misses and re-offers (else TICK's)
 # Actions of a Decision: a command that is invalid, a re-sent answer, late (or early), the
 # answer to the current sample; a timer event that re-offers sample 0, misses a lockstep
 # sample, ticks the realtime clock, or comes too late to matter (queued before a transition).
@@ -97,12 +100,13 @@ class PlantLoop:
     """The stepping state of one plant: held command, watchdog, counters, handshake.
 
     ``k`` (the current, last published sample) is the simulator's and passed in; the loop's
-    own clock is sample ``k``'s stamp ``k * period_ns``. ``command_timeout`` and
-    ``drop_fraction`` may be changed at any time (run-time parameters).
+    own clock is sample ``k``'s stamp ``k * period_ns``. The run-time parameters may change at
+    any time (:meth:`apply`).
     """
 
-    def __init__(self, params: PlantParams, mode: str, command_timeout: float,
-                 drop_fraction: float, fault_seed: int):
+    def __init__(self, params: PlantParams, settings: dict):
+        """Check that the loop can work; ``settings``: the node's parameters (schema names)."""
+        mode = settings["timing_mode"]
         if mode not in TIMING_MODES:
             raise ValueError(f"timing_mode '{mode}': choose one of {', '.join(TIMING_MODES)}")
         if mode == REALTIME and params.command_delay < params.sample_period * (1 - 1e-9):
@@ -111,18 +115,48 @@ class PlantLoop:
             raise ValueError(f"timing_mode realtime needs amplifier.command_delay >= "
                              f"sample_period ({params.sample_period:g} s), got "
                              f"{params.command_delay:g} s")
-        self.period_ns = round(params.sample_period * 1e9)
-        if abs(self.period_ns * 1e-9 - params.sample_period) > 1e-15:
-            raise ValueError(f"sample_period {params.sample_period!r} s is not a whole number "
-                             "of nanoseconds (stamps would drift)")
+        self.period_ns = whole_nanoseconds(params.sample_period)
         self.mode = mode
         self.sample_period = params.sample_period
         self.saturation = params.saturation
-        self.command_timeout = command_timeout
-        self.drop_fraction = drop_fraction
-        self.fault_seed = fault_seed
+        self.fault_seed = int(settings["fault.seed"])
+        self.load = LoadStep()
         self.running = False
+        self.apply(settings)
         self.reset(0)
+
+    def apply(self, values: dict) -> bool:
+        """Take the run-time parameters among ``values`` (schema names; others are not ours).
+
+        Return whether the node must re-arm its watchdog (a new ``lockstep_timeout`` while the
+        watchdog runs).
+        """
+        for name, value in values.items():
+            if name == "lockstep_timeout":
+                self.lockstep_timeout = float(value)
+            elif name == "command_timeout":
+                self.command_timeout = float(value)
+            elif name == "fault.drop_measurement_fraction":
+                self.drop_fraction = float(value)
+            elif name == "disturbance.step_force":
+                self.load = self.load._replace(force=float(value))
+            elif name == "disturbance.step_time":
+                self.load = self.load._replace(time=float(value))
+        clock = self.clock()
+        return "lockstep_timeout" in values and clock is not None and clock[0] == WATCHDOG
+
+    def clock(self) -> tuple[str, float] | None:
+        """Return the node's timer now (its kind, period in s of wall time); None if stopped.
+
+        The realtime sample clock (TICK) runs from the run's first answer; before it, and all
+        along in lockstep, the WATCHDOG (the re-offer period while sample 0 is unanswered).
+        """
+        if not self.running:
+            return None
+        if self.closed:
+            return (TICK, self.sample_period) if self.mode == REALTIME \
+                else (WATCHDOG, self.lockstep_timeout)
+        return WATCHDOG, min(REOFFER_PERIOD, self.lockstep_timeout)
 
     def reset(self, now: int) -> None:
         """Start a new run at rest (sample 0): new ``run`` id, counters zero, nothing held."""
@@ -137,8 +171,7 @@ class PlantLoop:
         self.rate = 0.0
         self.max_tick_gap = 0.0  # s, longest time between two realtime ticks
         self._sent: dict[int, int] = {}   # sample stamp ns -> monotonic ns of its measurement
-        self._drop_rng = np.random.default_rng(self.fault_seed)
-        self._armed = False      # a command was accepted since start / reset
+        self._loss = MeasurementLoss(self.fault_seed)
         self._last_command = now
         self._missed_in_row = 0
         self._u_stamp_ns = -1
@@ -154,18 +187,18 @@ class PlantLoop:
 
     def stop(self) -> None:
         """Stop stepping and hold 0 V (zero torque); a start goes on from the same sample."""
-        self.running = self.closed = self._armed = False
-        self.u_held = 0.0
+        self.running = self.closed = False
+        self.u_held, self._u_stamp_ns = 0.0, -1   # nothing held: the start's answer is new
         self.watchdog = "inactive, u_servo = 0 V"
 
     def offer(self, k: int, now: int, reoffer: bool = False) -> bool:
         """Sample ``k`` is published now: whether its measurement goes out (or is lost).
 
-        The fault mode draws one number per sample k >= 1, in order, as
-        ``scenario.measurement_drops``; a re-offer draws none and is never lost.
+        The fault mode's :class:`~emps_plant_sim.faults.MeasurementLoss`; a re-offer draws no
+        number of it and is never lost.
         """
         self._answered = False
-        if not reoffer and k > 0 and self._drop_rng.random() < self.drop_fraction:
+        if not reoffer and self._loss.lost(k, self.drop_fraction):
             self.counts.dropped_measurements += 1
             return False
         self._sent[k * self.period_ns] = now
@@ -187,21 +220,24 @@ class PlantLoop:
                 f"invalid command rejected (stamp {stamp_ns * 1e-9:.6f} s): {problem}; "
                 f"{self.counts.invalid_commands} so far",))
         if stamp_ns == self._u_stamp_ns:
-            self.counts.duplicate_commands += 1     # an answer re-sent for a re-offered sample
+            # An answer re-sent for a re-offered sample, or a second one for the sample held
+            # (never newer than the current sample: answered, it is the held one).
+            self.counts.duplicate_commands += 1
             return Decision(DUPLICATE)
         sent = self._sent.pop(stamp_ns, None)
         if sent is not None:
             self.latency.add((now - sent) * 1e-9)
         current = k * self.period_ns
-        if not self.running or stamp_ns != current or self._answered:
+        if not self.running or stamp_ns != current:
             self.counts.late_commands += 1
             late = self.counts.late_commands
-            # Realtime holds the latest command: a late one still replaces an older one
-            # (after a watchdog trip only if it answers a sample at most command_timeout old:
-            # a stale queued command does not resume control).
+            # Realtime holds the latest command: a late one still replaces an older one, never
+            # one stamped ahead of the plant (of a run before a reset), and after a watchdog
+            # trip only if it answers a sample at most command_timeout old (a stale queued
+            # command does not resume control).
             fresh = current - stamp_ns <= self.command_timeout * 1e9
             resumed = False
-            if self.running and self.mode == REALTIME and stamp_ns > self._u_stamp_ns \
+            if self.running and self.mode == REALTIME and self._u_stamp_ns < stamp_ns < current \
                     and (fresh or not self.tripped):
                 resumed = self._accept(u, stamp_ns, now)
             report = late == 1 or late % 1000 == 0
@@ -214,7 +250,7 @@ class PlantLoop:
         return Decision(ANSWER, step=self.mode == LOCKSTEP, close=not self.closed,
                         resumed=resumed, info=self._resumed(resumed, k))
 
-    def on_timeout(self, k: int, now: int, lockstep_timeout: float) -> Decision:
+    def on_timeout(self, k: int, now: int) -> Decision:
         """Decide on the node's watchdog timer: re-offer sample 0 or (lockstep) miss a sample."""
         if not self.running:
             return Decision(IGNORE)
@@ -235,7 +271,7 @@ class PlantLoop:
         trip = ""
         if self._missed_in_row * self.sample_period >= self.command_timeout - 1e-12:
             trip = self._trip(f"no command for {self._missed_in_row} sample(s), each within "
-                              f"{lockstep_timeout:g} s", now)
+                              f"{self.lockstep_timeout:g} s", now)
         else:
             self.watchdog = HOLDING
         misses = self.counts.lockstep_misses
@@ -243,13 +279,13 @@ class PlantLoop:
         warnings = (self._tripped(trip, k),) if trip else ()
         if report:
             warnings += (f"no command for sample {k} (t = {k * self.sample_period:.6f} s) within "
-                         f"{lockstep_timeout:g} s: u = {self.u_held:g} V; {misses} miss(es)",)
+                         f"{self.lockstep_timeout:g} s: u = {self.u_held:g} V; {misses} miss(es)",)
         return Decision(MISS, step=True, trip=trip, report=report, warnings=warnings,
                         publish_state=bool(trip) or report)
 
     def on_tick(self, k: int, now: int) -> Decision:
         """Decide on a realtime tick: step with the latched command, check the watchdog."""
-        if not self.running:          # queued before deactivate
+        if not self.closed:           # queued before deactivate or reset (stopped the ticks)
             return Decision(IGNORE)
         if self._last_tick is not None:
             self.max_tick_gap = max(self.max_tick_gap, (now - self._last_tick) * 1e-9)
@@ -259,8 +295,7 @@ class PlantLoop:
             if not self.tripped:
                 self.watchdog = HOLDING
         trip = ""
-        if self._armed and not self.tripped \
-                and (now - self._last_command) * 1e-9 > self.command_timeout:
+        if not self.tripped and (now - self._last_command) * 1e-9 > self.command_timeout:
             trip = self._trip(f"no valid command for more than {self.command_timeout:g} s", now)
         return Decision(TICK, step=True, trip=trip, publish_state=bool(trip),
                         warnings=(self._tripped(trip, k),) if trip else ())
@@ -314,7 +349,6 @@ class PlantLoop:
         self.u_held, self._u_stamp_ns = u, stamp_ns
         self._missed_in_row = 0
         self._last_command = now
-        self._armed = True
         resumed, self.tripped = self.tripped, False
         self.watchdog = "ok"
         return resumed
