@@ -67,6 +67,8 @@ def report(setup: Setup, analysis=None) -> dict:
             "goals_missed": mg.goals_missed(figures),
             "one_more_sample_spectral_radius": later.spectral_radius,
             "sticking_spectral_radius": mg.sticking_spectral_radius(d, augmented, plant, delay),
+            "one_more_sample_sticking_mode": dict(zip(("abs", "hz"), mg.sticking_mode(
+                d, augmented, plant, delay, extra_samples=1))),
             "observer_poles": _poles(observer_poles(d, augmented), ts),
         }
     return {
@@ -102,19 +104,24 @@ def format_report(result: dict) -> str:
         "state feedback poles: " + _pole_text(result["state_feedback_poles"]),
         "",
         f"{'structure':<27}{'delay margin':>13}{'GM low':>9}{'GM high':>9}{'PM':>8}{'Ms':>7}"
-        f"{'+1 sample':>11}{'sticking':>10}  goals",
+        f"{'+1 sample':>11}{'sticking':>10}{'sticking +1':>18}  goals",
     ]
     for name, s in result["structures"].items():
         missed = ", ".join(s["goals_missed"]) or "met"
+        late_stick = s["one_more_sample_sticking_mode"]
         lines.append(
             f"{name:<27}{s['delay_margin_samples']:>10.2f} Ts{s['gain_margin_low_db']:>7.1f}dB"
             f"{s['gain_margin_high_db']:>7.1f}dB{s['phase_margin_deg']:>7.1f}°"
             f"{s['sensitivity_peak']:>7.2f}{s['one_more_sample_spectral_radius']:>11.4f}"
-            f"{s['sticking_spectral_radius']:>10.4f}  {missed}")
+            f"{s['sticking_spectral_radius']:>10.4f}"
+            f"{late_stick['abs']:>9.4f} @{late_stick['hz']:>4.0f} Hz"
+            f"  {missed}")
     for name, s in result["structures"].items():
         lines.append(f"observer poles, {name}: " + _pole_text(s["observer_poles"]))
     lines.append("goals: " + ", ".join(f"{k} {v}" for k, v in result["goals"].items())
-                 + "; '+1 sample' and 'sticking' are closed-loop spectral radii (< 1 stable)")
+                 + "; '+1 sample' and 'sticking' are closed-loop spectral radii (< 1 stable); "
+                 "'sticking +1': the least damped stuck-screw mode with one more sample of "
+                 "delay, the integrator aside (> 1: a stick-slip limit cycle at rest)")
     return "\n".join(lines)
 
 

@@ -83,6 +83,14 @@ def sticking_plant_system(params: PlantParams, sample_period: float,
     return control.ss(a_d, b_d, c, np.zeros((2, 1)), sample_period)
 
 
+def _sticking_poles(design: Design, augmented: bool, params: PlantParams, delay: float,
+                    extra_samples: int = 0) -> np.ndarray:
+    """Closed-loop poles with the screw stuck, ``extra_samples`` whole samples later."""
+    plant = extra_delay(sticking_plant_system(params, design.sample_period, delay),
+                        extra_samples)
+    return np.linalg.eigvals(control.feedback(loop_at_input(design, augmented, plant), 1).A)
+
+
 def sticking_spectral_radius(design: Design, augmented: bool, params: PlantParams,
                              delay: float) -> float:
     """Return the largest closed-loop pole magnitude with the screw stuck.
@@ -90,9 +98,23 @@ def sticking_spectral_radius(design: Design, augmented: bool, params: PlantParam
     1.0 is the integrator of the disturbance estimate (the standing position error); above 1
     the carriage chatters each time it sticks.
     """
-    loop = loop_at_input(design, augmented,
-                         sticking_plant_system(params, design.sample_period, delay))
-    return float(np.max(np.abs(np.linalg.eigvals(control.feedback(loop, 1).A))))
+    return float(np.max(np.abs(_sticking_poles(design, augmented, params, delay))))
+
+
+def sticking_mode(design: Design, augmented: bool, params: PlantParams, delay: float,
+                  extra_samples: int = 0) -> tuple[float, float]:
+    """Return ``(|z|, Hz)`` of the least damped stuck-screw pole, the integrator at 1 aside.
+
+    Why it matters at rest: the poles of this loop are the zeros of the drive's closed-loop
+    mobility (screw velocity per friction torque). A pole outside the unit circle puts those
+    zeros outside it, the mobility's phase then passes -180 deg at that frequency and Coulomb
+    friction, a relay on the screw velocity, sustains a stick-slip cycle there (describing
+    function); inside it, the phase turns back before -180 deg and no such cycle exists.
+    """
+    poles = _sticking_poles(design, augmented, params, delay, extra_samples)
+    poles = poles[np.abs(poles - 1.0) > 1e-6]
+    pole = poles[int(np.argmax(np.abs(poles)))]
+    return float(abs(pole)), float(abs(np.angle(pole)) / (2 * math.pi * design.sample_period))
 
 
 def loop_at_input(design: Design, augmented: bool, plant: control.StateSpace):

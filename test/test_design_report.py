@@ -71,6 +71,56 @@ def test_loop_stays_stable_while_the_screw_sticks(result, structure):
 
 
 @pytest.mark.parametrize("structure", mg.STRUCTURES)
+def test_loop_with_one_more_sample_stays_stable_while_the_screw_sticks(result, structure):
+    """Issue #11.7 as a design figure: one sample later, the stuck-screw loop still decays.
+
+    Its poles are the zeros of the mobility that Coulomb friction sees; one outside the unit
+    circle is a stick-slip limit cycle at rest (see the next test). The least damped one,
+    the disturbance integrator aside, is the motor swinging on the coupling (~70 Hz open
+    loop, sqrt(c / J_m) / 2 pi).
+    """
+    mode = result["structures"][structure]["one_more_sample_sticking_mode"]
+    assert mode["abs"] < 1.0 and 50.0 < mode["hz"] < 120.0, mode
+
+
+# The tuning shipped before the stuck-screw criterion (lqr.position_tolerance 20 um,
+# lqr.twist_tolerance 5 mrad, lqe.load_torque_noise 2 mN m): it meets the margin goals but,
+# with the plant one sample late, hunts at rest at 70-90 Hz in every compensating mode.
+PREVIOUS_TUNING = {"lqr.position_tolerance": 2e-5, "lqr.twist_tolerance": 5e-3,
+                   "lqe.load_torque_noise": 2e-3}
+
+
+def test_unstable_stuck_screw_mode_predicts_the_limit_cycle_one_sample_late(setup):
+    """The analysis explains the cycle: it runs where the stuck-screw loop is unstable.
+
+    The previous tuning, the plant one sample later than designed: the report's stuck-screw
+    mode (with the disturbance model) lies outside the unit circle, and the closed loop on the
+    simulator then swings the command at rest (u AC RMS > 1 V over the last 300 ms) at the
+    mode's frequency, within 15 % (the describing-function view of a stick-slip cycle is an
+    approximation), in every compensating mode. The shipped tuning's mode is inside it (the
+    test above) and no mode cycles (test_closed_loop).
+    """
+    from emps_control.scenario import run
+
+    old = Setup.load()
+    old.controller = dict(setup.controller, **PREVIOUS_TUNING)
+    figures = report(old)["structures"][mg.STRUCTURES[0]]["one_more_sample_sticking_mode"]
+    assert figures["abs"] > 1.0 and 70.0 < figures["hz"] < 95.0, figures
+    late = old.plant.replace(**{"amplifier.command_delay": 2 * old.plant.sample_period})
+    profile = old.profile("reversal")
+    for mode in ("linear", "injected", "feedforward", "switched"):
+        data = run(late, old.build_controller(mode), profile)
+        rest = data["time"] >= data["time"][-1] - 0.3
+        u = data["u_servo"][rest] - np.mean(data["u_servo"][rest])
+        spectrum = np.abs(np.fft.rfft(u * np.hanning(u.size)))
+        peak_hz = np.fft.rfftfreq(u.size, old.plant.sample_period)[np.argmax(spectrum)]
+        print(f"{mode}: u AC RMS {np.std(u):.2f} V at {peak_hz:.1f} Hz, "
+              f"predicted {figures['hz']:.1f} Hz")
+        assert np.std(u) > 1.0, mode
+        assert peak_hz == pytest.approx(figures["hz"], rel=0.15), mode
+
+
+@pytest.mark.parametrize("structure", mg.STRUCTURES)
 def test_delay_margin_is_the_delay_that_destabilises(loops, structure):
     """floor(margin) more samples of delay keep the loop stable, ceil(margin) do not."""
     _, plant, loop = loops
@@ -140,7 +190,8 @@ def test_cli_writes_json_and_plots(tmp_path, capsys):
     for name in mg.STRUCTURES:
         s = data["structures"][name]
         for key in ("delay_margin_samples", "gain_margin_low_db", "gain_margin_high_db",
-                    "phase_margin_deg", "sensitivity_peak", "observer_poles"):
+                    "phase_margin_deg", "sensitivity_peak", "observer_poles",
+                    "one_more_sample_sticking_mode"):
             assert key in s, key
     assert {"K_p", "K_u", "K_r", "K_d", "K_d_times_K_amp"} <= set(data["gains"])
     assert data["disturbance_mode"]["bandwidth_hz"] > 0
