@@ -12,13 +12,11 @@
     design_model_file: ""
     lqr:                            # Bryson's rule: weight = 1 / tolerance^2 of each quantity;
                                     # tuned for the margins with one sample of delay beyond
-                                    # design_delay (emps_design_report) and a loop that stays
-                                    # stable while the screw sticks, also one sample later (a
-                                    # loose twist lets the motor chatter against a stuck screw,
-                                    # and Coulomb friction then sustains a 70-90 Hz stick-slip
-                                    # cycle: README, "Plant delay one sample longer")
-      position_tolerance: 1.2e-5
-      twist_tolerance: 0.0035       # damps the motor swinging on the coupling (stuck screw)
+                                    # design_delay (emps_design_report) and a stable loop while
+                                    # the screw sticks (a loose twist makes the motor chatter
+                                    # against a stuck screw)
+      position_tolerance: 2.0e-5
+      twist_tolerance: 0.005
       motor_velocity_tolerance: 5.0
       screw_velocity_tolerance: 5.0
       torque_tolerance: 0.01
@@ -27,9 +25,7 @@
       motor_torque_noise: 1.0e-2    # 5x the current loop's ripple, as loop transfer recovery
                                     # at the plant input (the paper's LQG/LTR): it brings the
                                     # loop's margins near the LQR loop's
-      load_torque_noise: 1.0e-2     # the unmodelled torque at the screw (friction's changes
-                                    # the integrator model does not follow): it also damps the
-                                    # stuck-screw mode, and lowers the tacho noise in u at rest
+      load_torque_noise: 2.0e-3
       disturbance_noise: 1.2
       tacho_noise: 0.21             # the plant's tacho: sqrt(4 mV^2 + (0.305 mV)^2 / 12)
                                     # / 19.1 mV s/rad (plant.yaml tacho.*; tested to agree)

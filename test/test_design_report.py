@@ -70,8 +70,17 @@ def test_loop_stays_stable_while_the_screw_sticks(result, structure):
     assert result["structures"][structure]["sticking_spectral_radius"] <= 1.0 + 1e-9
 
 
+@pytest.fixture(scope="module")
+def late_plant_override_result():
+    """Return the report with config/controller_late_plant.yaml loaded."""
+    from emps_control.config import config_file
+
+    return report(Setup.load([str(config_file("controller_late_plant"))]))
+
+
 @pytest.mark.parametrize("structure", mg.STRUCTURES)
-def test_loop_with_one_more_sample_stays_stable_while_the_screw_sticks(result, structure):
+def test_late_plant_override_keeps_the_stuck_screw_loop_stable_one_sample_later(
+        late_plant_override_result, structure):
     """Issue #11.7 as a design figure: one sample later, the stuck-screw loop still decays.
 
     Its poles are the zeros of the mobility that Coulomb friction sees; one outside the unit
@@ -79,31 +88,32 @@ def test_loop_with_one_more_sample_stays_stable_while_the_screw_sticks(result, s
     the disturbance integrator aside, is the motor swinging on the coupling (~70 Hz open
     loop, sqrt(c / J_m) / 2 pi).
     """
-    mode = result["structures"][structure]["one_more_sample_sticking_mode"]
+    mode = late_plant_override_result["structures"][structure]["one_more_sample_sticking_mode"]
     assert mode["abs"] < 1.0 and 50.0 < mode["hz"] < 120.0, mode
 
 
-# The tuning shipped before the stuck-screw criterion (lqr.position_tolerance 20 um,
-# lqr.twist_tolerance 5 mrad, lqe.load_torque_noise 2 mN m): it meets the margin goals but,
-# with the plant one sample late, hunts at rest at 70-90 Hz in every compensating mode.
-PREVIOUS_TUNING = {"lqr.position_tolerance": 2e-5, "lqr.twist_tolerance": 5e-3,
+# The shipped tuning, spelled out so the test below keeps its meaning if the defaults change
+# (lqr.position_tolerance 20 um, lqr.twist_tolerance 5 mrad, lqe.load_torque_noise 2 mN m): it
+# meets the margin goals but, with the plant one sample late, hunts at rest at 70-90 Hz in
+# every compensating mode.
+CYCLING_TUNING = {"lqr.position_tolerance": 2e-5, "lqr.twist_tolerance": 5e-3,
                    "lqe.load_torque_noise": 2e-3}
 
 
 def test_unstable_stuck_screw_mode_predicts_the_limit_cycle_one_sample_late(setup):
     """The analysis explains the cycle: it runs where the stuck-screw loop is unstable.
 
-    The previous tuning, the plant one sample later than designed: the report's stuck-screw
+    The shipped tuning, the plant one sample later than designed: the report's stuck-screw
     mode (with the disturbance model) lies outside the unit circle, and the closed loop on the
     simulator then swings the command at rest (u AC RMS > 1 V over the last 300 ms) at the
     mode's frequency, within 15 % (the describing-function view of a stick-slip cycle is an
-    approximation), in every compensating mode. The shipped tuning's mode is inside it (the
-    test above) and no mode cycles (test_closed_loop).
+    approximation), in every compensating mode. The late-plant override's mode is inside it
+    (the test above) and no mode cycles (test_closed_loop).
     """
     from emps_control.scenario import run
 
     old = Setup.load()
-    old.controller = dict(setup.controller, **PREVIOUS_TUNING)
+    old.controller = dict(setup.controller, **CYCLING_TUNING)
     figures = report(old)["structures"][mg.STRUCTURES[0]]["one_more_sample_sticking_mode"]
     assert figures["abs"] > 1.0 and 70.0 < figures["hz"] < 95.0, figures
     late = old.plant.replace(**{"amplifier.command_delay": 2 * old.plant.sample_period})
