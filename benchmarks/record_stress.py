@@ -8,7 +8,10 @@ SIGINT all). The bag is then read back with rosbags: every per-sample topic must
 sample from 0 to its last (``bag_reader.recorded_samples``), all topics must end within three
 samples,
 the ``~/stop`` response must report success and ``metadata.yaml``
-``emps_recorder.complete: true``. Run two at once for load.
+``emps_recorder.complete: true``. Run two at once for load. With ``--pause-recorder`` a lost
+``plant_state`` that the bag counts is reported but accepted (README, Known limitations: a
+latched keep-last-1 topic cannot be repaired for a reader stopped that long); every per-sample
+topic must still be complete.
 """
 
 from __future__ import annotations
@@ -32,6 +35,7 @@ RUN_TIME = (0.2, 1.5)    # s of loop before the stop, drawn per cycle
 STOP_WAIT = 15.0         # s for a service to answer (~/stop drains, up to drain_timeout)
 MATCH_MARGIN = 1.0       # s after the recorder found its topics until the plant starts
 PERIOD_NS = 1_000_000    # config/plant.yaml sample_period
+STATE_TOPIC = "/plant_state"
 PER_SAMPLE = ("/measurement", "/ground_truth", "/clock", "/reference", "/command",
               "/controller_state")
 
@@ -101,14 +105,25 @@ def cycle(env: dict, client: Caller, out: pathlib.Path, order: str,
         if order == "demo":
             processes["plant_sim"].stop()
         success, message = client.call("/recorder/stop")
-        problems = [] if success else [f"~/stop: {message}"]
+        stop_problem = [] if success else [f"~/stop: {message}"]
         codes = group.stop_all()
-    problems += [f"{name} exited {code}" for name, code in codes.items() if code != 0]
+    problems = [f"{name} exited {code}" for name, code in codes.items() if code != 0]
     if not (bag_dir / "metadata.yaml").exists():
-        return problems + ["no metadata.yaml"]
+        return stop_problem + problems + ["no metadata.yaml"]
     custom = bag_reader.read_metadata(bag_dir).get("custom_data") or {}
+    counts = json.loads(custom.get("emps_recorder.topics", "{}"))
     if custom.get("emps_recorder.complete") != "true":
-        problems.append(f"metadata: {custom}")
+        lossy = {topic for topic, count in counts.items() if count.get("lost")}
+        drained = all(count.get("drained") for count in counts.values())
+        if pause and drained and lossy == {STATE_TOPIC}:
+            # README, Known limitations: a latched keep-last-1 state topic cannot be repaired
+            # for a reader stopped longer than its period; the loss is counted, as it must be.
+            print(f"[record_stress] {out.name}: {counts[STATE_TOPIC]['lost']} plant_state(s) "
+                  f"lost while the recorder was stopped, counted in the bag", flush=True)
+            stop_problem = []      # ~/stop reported that loss, and only it
+        else:
+            problems.append(f"metadata: {custom}")
+    problems = stop_problem + problems
     samples = bag_reader.recorded_samples(bag_dir, PERIOD_NS, PER_SAMPLE)
     for topic, found in samples.items():
         missing = sorted(set(range(max(found, default=-1) + 1)) - found)
@@ -121,7 +136,6 @@ def cycle(env: dict, client: Caller, out: pathlib.Path, order: str,
     ends = {topic: max(found, default=-1) for topic, found in samples.items()}
     if max(ends.values(), default=0) - min(ends.values(), default=0) > 3:
         problems.append(f"the topics end at different samples: {ends}")
-    counts = json.loads(custom.get("emps_recorder.topics", "{}"))
     if set(counts) < set(PER_SAMPLE):
         problems.append(f"topics not recorded: {sorted(set(PER_SAMPLE) - set(counts))}")
     return problems

@@ -29,7 +29,9 @@ def test_lockstep_runs_are_recorded_without_a_gap(ros_domain_id, order, pause):
 
     With ``pause`` the recorder is SIGSTOPped for 3 s mid-run, > 1000 samples of the loop:
     without the plant's wait for acknowledgements every 500 samples its writers overwrite
-    ~750-1500 samples the recorder never got (seen with the wait disabled).
+    ~750-1500 samples the recorder never got (seen with the wait disabled). A ``plant_state``
+    lost meanwhile must be counted in the bag, not be missing silently (its writer keeps one:
+    README, Known limitations).
     """
     result = subprocess.run(
         [sys.executable, str(ROOT / "benchmarks" / "record_stress.py"), "--cycles", "2",
