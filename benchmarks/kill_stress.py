@@ -46,7 +46,7 @@ from common import FIFO_PREFIX, fifo_allowed, start_node  # noqa: E402,I001
 
 BOUND_MARGIN = 0.005   # s: the README's bound is command_timeout + this
 FREEZE = 0.1           # s: a longer gap between measurements counts as a freeze
-LONG_GAP = 0.02        # s: gaps between measurements longer than this are put on the timeline
+LONG_GAP = 0.02        # s: a longer tick gap of the plant is put on the timeline
 READY = 60.0           # s for a controller to start on a loaded machine
 # --fifo: the plant, which stands for the drive and its watchdog, above the nodes' FIFO_PREFIX
 PLANT_FIFO_PREFIX = ("chrt", "-f", "30")
@@ -76,10 +76,10 @@ def raise_to_fifo(pid: int) -> None:
     """Put every thread of a started node under SCHED_FIFO (``chrt -a``), as FIFO_PREFIX would.
 
     After its start-up rather than from its exec: a Python node spends 1-2 s of CPU importing
-    numpy, python-control and rclpy, and under SCHED_FIFO that start-up holds a core against
-    every task of its priority and runs its CPU into the kernel's real-time throttling
-    (sched_rt_runtime_us), which stops the plant, too: measured, the plant's ticks stalled for
-    up to 54-102 ms while a new controller started under ``chrt -f 20``.
+    numpy, python-control and rclpy, which under SCHED_FIFO would hold a core against every
+    task of its priority. (Whether that caused the plant's long tick gaps of the runs with
+    every node under ``chrt -f 20`` from its exec was not separated from the machine's own
+    gaps: doc/reliability.md.)
     """
     subprocess.run(["chrt", "-a", "-f", "-p", FIFO_PREFIX[-1], str(pid)], check=True,
                    capture_output=True)
@@ -102,7 +102,6 @@ class Observer:
         self.last_arrival: float | None = None
         self.max_gap = 0.0
         self.freezes: list[float] = []
-        self.long_gaps: list[tuple[float, float]] = []   # (arrival, gap) over LONG_GAP
         self.events: list[tuple[float, str]] = []        # (time, what this script did)
         self.tick_gaps: list[tuple[float, float]] = []   # (plant_state seen, new longest gap)
         self.node.create_subscription(DiagnosticArray, "plant_state", self._on_state, latched)
@@ -137,26 +136,12 @@ class Observer:
                 self.max_gap = max(self.max_gap, gap)
                 if gap > FREEZE:
                     self.freezes.append(gap)
-                if gap > LONG_GAP:
-                    self.long_gaps.append((now, gap))
             self.last_arrival = now
 
     def note(self, what: str) -> None:
-        """Put one of this script's actions on the timeline of long gaps."""
+        """Put one of this script's actions on the timeline of the plant's tick gaps."""
         with self.lock:
             self.events.append((time.monotonic(), what))
-
-    def timeline(self) -> list[str]:
-        """Each long gap with the last action before it began, to tell what caused it."""
-        with self.lock:
-            gaps, events = list(self.long_gaps), list(self.events)
-        lines = []
-        for arrival, gap in gaps:
-            begun = arrival - gap
-            before = [(t, what) for t, what in events if t <= begun]
-            t, what = before[-1] if before else (begun, "(nothing yet)")
-            lines.append(f"{gap * 1e3:6.1f} ms gap, began {begun - t:6.3f} s after: {what}")
-        return lines
 
     def tick_gap_timeline(self) -> list[str]:
         """Each new longest tick gap of the plant with the actions of the 1.5 s before it.
@@ -338,10 +323,6 @@ def main(argv=None) -> int:
     print(f"longest gap between measurements here: {observer.max_gap * 1e3:.1f} ms; gaps over "
           f"{FREEZE * 1e3:g} ms: {len(observer.freezes)} "
           f"{[round(g * 1e3) for g in observer.freezes]}; plant alive at the end: {alive}")
-    print(f"gaps between measurements over {LONG_GAP * 1e3:g} ms, each with the last action "
-          f"before it:")
-    for line in observer.timeline():
-        print("  " + line)
     print("the plant's longest tick gap, each time it grew, with this script's actions before:")
     for line in observer.tick_gap_timeline():
         print("  " + line)

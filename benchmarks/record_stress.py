@@ -105,11 +105,11 @@ def cycle(env: dict, client: Caller, out: pathlib.Path, order: str,
         if order == "demo":
             processes["plant_sim"].stop()
         success, message = client.call("/recorder/stop")
-        stop_problem = [] if success else [f"~/stop: {message}"]
         codes = group.stop_all()
     problems = [f"{name} exited {code}" for name, code in codes.items() if code != 0]
     if not (bag_dir / "metadata.yaml").exists():
-        return stop_problem + problems + ["no metadata.yaml"]
+        stop = [] if success else [f"~/stop: {message}"]
+        return stop + problems + ["no metadata.yaml"]
     custom = bag_reader.read_metadata(bag_dir).get("custom_data") or {}
     counts = json.loads(custom.get("emps_recorder.topics", "{}"))
     if custom.get("emps_recorder.complete") != "true":
@@ -117,13 +117,15 @@ def cycle(env: dict, client: Caller, out: pathlib.Path, order: str,
         drained = all(count.get("drained") for count in counts.values())
         if pause and drained and lossy == {STATE_TOPIC}:
             # README, Known limitations: a latched keep-last-1 state topic cannot be repaired
-            # for a reader stopped longer than its period; the loss is counted, as it must be.
+            # for a reader stopped longer than its period; the loss is counted, as it must be,
+            # and it is all ~/stop reported.
             print(f"[record_stress] {out.name}: {counts[STATE_TOPIC]['lost']} plant_state(s) "
                   f"lost while the recorder was stopped, counted in the bag", flush=True)
-            stop_problem = []      # ~/stop reported that loss, and only it
+            success = True
         else:
             problems.append(f"metadata: {custom}")
-    problems = stop_problem + problems
+    if not success:
+        problems.insert(0, f"~/stop: {message}")
     samples = bag_reader.recorded_samples(bag_dir, PERIOD_NS, PER_SAMPLE)
     for topic, found in samples.items():
         missing = sorted(set(range(max(found, default=-1) + 1)) - found)

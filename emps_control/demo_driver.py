@@ -22,18 +22,19 @@ class Driver:
 
         from .nodes.process import client_node
         from .nodes.qos import LOOP_READ_QOS, STATE_QOS
+        from .nodes.stamps import ns_of
 
         self._rclpy = rclpy
         self.context, self.node, self.executor = client_node("emps_demo", domain_id)
         self.last_stamp_ns = -1
         self._await_reset = False
-        self.node.create_subscription(JointState, "measurement", self._on_measurement,
-                                      LOOP_READ_QOS)
+        self.node.create_subscription(
+            JointState, "measurement", lambda msg: self._on_measurement(ns_of(msg.header.stamp)),
+            LOOP_READ_QOS)
         self.last_command_ns = -1
         self.node.create_subscription(
             JointState, "command",
-            lambda msg: setattr(self, "last_command_ns", msg.header.stamp.sec * 1_000_000_000
-                                + msg.header.stamp.nanosec), LOOP_READ_QOS)
+            lambda msg: setattr(self, "last_command_ns", ns_of(msg.header.stamp)), LOOP_READ_QOS)
         from diagnostic_msgs.msg import DiagnosticArray
 
         self.profile_state = ""
@@ -52,8 +53,7 @@ class Driver:
         if "start_time" in values:
             self.profile_start_time = float(values["start_time"])
 
-    def _on_measurement(self, msg) -> None:
-        stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+    def _on_measurement(self, stamp: int) -> None:
         if self._await_reset and stamp != 0:
             return      # the last run's tail, still on its way
         self._await_reset = False

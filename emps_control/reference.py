@@ -414,8 +414,8 @@ class StartedProfile:
         self.profile = profile
         self.sample_period = ts = profile.sample_period
         self.start_samples = sorted(round(float(t) / ts) for t in starts)
-        self.starts = [k * ts for k in self.start_samples]
-        self.duration = (self.starts[-1] if self.starts else 0.0) + profile.duration
+        self.duration = (self.start_samples[-1] * ts if self.start_samples else 0.0) \
+            + profile.duration
         self.runs, hold = [], profile.start_position
         for k in self.start_samples:
             self.runs.append(ProfileRun(profile, k, hold))
