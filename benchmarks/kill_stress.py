@@ -53,9 +53,11 @@ PLANT_FIFO_PREFIX = ("chrt", "-f", "30")
 
 
 # The baseline: a bare sleeper at the plant's priority, woken every 1 ms, for the machine's own
-# scheduling gaps (a VM's vCPU descheduled by its host shows here, too). SIGTERM: report.
+# scheduling gaps (a VM's vCPU descheduled by its host shows here, too). SIGTERM: report; it
+# ends by itself when this script is gone (killed by a timeout, say), to hold no core at FIFO.
 SLEEPER = """
-import signal, sys, time
+import os, signal, sys, time
+parent = os.getppid()
 longest = 0.0
 over = 0
 def report(*_):
@@ -63,7 +65,7 @@ def report(*_):
     sys.exit(0)
 signal.signal(signal.SIGTERM, report)
 last = time.monotonic()
-while True:
+while os.getppid() == parent:
     time.sleep(0.001)
     now = time.monotonic()
     longest = max(longest, now - last)
@@ -310,10 +312,14 @@ def main(argv=None) -> int:
     ordered = sorted(delays)
     print(f"\ntransport {args.transport}{', SCHED_FIFO' if args.fifo else ''}: {len(delays)} "
           f"kills measured ({skipped} skipped: the plant had tripped while the controller lived)")
-    print(f"watchdog trip delay: median {statistics.median(delays) * 1e3:.2f} ms, p99 "
-          f"{ordered[int(0.99 * (len(ordered) - 1))] * 1e3:.2f} ms, max {ordered[-1] * 1e3:.2f} "
-          f"ms; bound {bound * 1e3:g} ms (command_timeout + {BOUND_MARGIN * 1e3:g} ms): "
-          f"{len(over)} over {[round(d * 1e3, 2) for d in over]}")
+    if delays:
+        print(f"watchdog trip delay: median {statistics.median(delays) * 1e3:.2f} ms, p99 "
+              f"{ordered[int(0.99 * (len(ordered) - 1))] * 1e3:.2f} ms, max "
+              f"{ordered[-1] * 1e3:.2f} ms; bound {bound * 1e3:g} ms (command_timeout + "
+              f"{BOUND_MARGIN * 1e3:g} ms): {len(over)} over {[round(d * 1e3, 2) for d in over]}")
+    else:
+        print("no trip measured: every controller was late enough to trip the watchdog itself "
+              "(try --fifo on a quieter machine)")
     sleeper.terminate()
     baseline = sleeper.communicate(timeout=10)[0].strip()
     tick_gap = float(observer.plant().get("max_tick_gap", "nan"))
@@ -328,7 +334,7 @@ def main(argv=None) -> int:
         print("  " + line)
     print(f"logs: {out}")
     observer.close()
-    return 0 if not over and tick_gap <= FREEZE and alive else 1
+    return 0 if delays and not over and tick_gap <= FREEZE and alive else 1
 
 
 if __name__ == "__main__":
