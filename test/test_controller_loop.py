@@ -224,6 +224,28 @@ def test_a_bad_reference_is_replaced_by_the_held_one(setup, fault, reason):
     assert loop.rejected["references"] == 1
 
 
+@pytest.mark.parametrize("how", ["joining", "after a reset"])
+def test_a_bad_first_reference_holds_the_carriage_where_it_is_measured(setup, how):
+    """With no reference before it to go on from, the substitute is the measured position.
+
+    Not the last run's position (a plant reset put the carriage back to 0 from 20 mm), not 0
+    (a controller joining a drive at rest at 20 mm): either would drive the carriage away.
+    """
+    loop, twin = loop_of(setup), controller(setup)
+    if how == "after a reset":
+        run_at_rest(loop, 20, 0.02)
+        loop.plant_state("b")
+        k, position = 0, 0.0
+    else:
+        k, position = 500, 0.02
+    assert meas(loop, k, position=position).command is None    # (after a reset: the reset)
+    out = ref(loop, k, p=position, dt_ns=1)                      # its points 1 ns apart
+    assert out.rejected
+    twin.resync(0.0, position)
+    assert out.command == twin.step(0.0, position, rest(position)).u_servo
+    assert abs(out.command) < 0.01
+
+
 def test_a_rejected_reference_does_not_replace_a_valid_one(setup):
     """A bad copy of a sample's reference after the real one leaves the real one."""
     loop, twin = loop_of(setup), controller(setup)

@@ -53,26 +53,29 @@ class ReferenceChain:
 
     Only a substitute at rest gives the next sample something to be checked against: a
     spoofed reference never moves a carriage at rest, a restarted generator's is refused until
-    a plant reset.
+    a plant reset. One chain per run: a new run (or a node joining one) holds the carriage
+    where it is measured, not where the last run left it or at 0.
     """
 
     def __init__(self, period_ns: int):
         self.period_ns = period_ns
         self.expect = None            # (stamp ns, (p, v, a)): what the last reference used gave
-        self.held_position = 0.0      # position of the last reference used (m)
+        self.held_position = None     # position of the last reference used (m)
 
     def expected(self, ns: int) -> tuple | None:
         """(p, v, a) that the reference used for the sample before gave for ``ns``, or None."""
         expect = self.expect
         return expect[1] if expect is not None and expect[0] == ns else None
 
-    def use(self, ns: int, entry) -> tuple[ReferenceSample, str]:
+    def use(self, ns: int, entry, measured: float | None) -> tuple[ReferenceSample, str]:
         """Return the reference to step ``ns`` with and why the kept ``entry`` was refused.
 
         ``entry``: (reference, next point) kept for ``ns``, or None. It is used if it goes on
         from the one before (checked again here: it may have arrived before that one was
-        used), else a substitute: what the one before gave for this sample (jerk 0), or the
-        last position at rest.
+        used), else a substitute: what the one before gave for this sample (jerk 0), or at
+        rest at the last position used, or at the ``measured`` carriage position if none was
+        used yet (the first sample of a run or of a join always has a valid measurement: the
+        supervisor takes no other).
         """
         expected = self.expected(ns)
         problem = ""
@@ -86,7 +89,8 @@ class ReferenceChain:
             if expected is not None:
                 ref = ReferenceSample(*expected, 0.0)
             else:
-                ref = ReferenceSample(self.held_position, 0.0, 0.0, 0.0)
+                held = self.held_position if self.held_position is not None else measured
+                ref = ReferenceSample(held, 0.0, 0.0, 0.0)
             at_rest = ref.velocity == 0.0 and ref.acceleration == 0.0
             following = (ref.position, 0.0, 0.0) if at_rest else None
         self.expect = (ns + self.period_ns, following) if following is not None else None
@@ -242,7 +246,7 @@ class ControllerLoop:
         # What is pending belongs to the old run (the new run's references come after its
         # first measurement, or again when the plant re-offers it).
         self._drop_pending()
-        self.chain.expect = None
+        self.chain = ReferenceChain(self.period_ns)
         out.notes.append(
             f"new plant run at {out.ns * 1e-9:.6f} s (a reset or restart the plant announced, "
             f"or a confirmed clock jump back): observer and friction filter reset, adapted "
@@ -272,7 +276,7 @@ class ControllerLoop:
             self.dropped += 1
             return
         previous, self.last_step_ns = self.last_step_ns, ns
-        ref, problem = self.chain.use(ns, entry)
+        ref, problem = self.chain.use(ns, entry, None if values is None else values[1])
         if problem:
             self._substitute(out, ns, problem)
         limit = int(limits["limits.max_prediction_samples"])
