@@ -370,6 +370,28 @@ def test_forget_keeps_the_plant_run(setup):
     assert loop.resets == 0 and loop.resyncs == 1
 
 
+@pytest.mark.parametrize("announced", ["before", "after", "never"])
+def test_a_controller_reactivated_at_sample_0_starts_from_the_measurement(setup, announced):
+    """Re-activated (``forget``) on a plant reset meanwhile: sample 0 is joined with a resync.
+
+    The core still holds the last run's estimate (at rest at 20 mm); stepped from it, the
+    carriage at rest at 0 with its reference at 0 is driven away. The new run id may come
+    before or after the re-activation (or the plant_state not yet at all).
+    """
+    loop, twin = loop_of(setup), controller(setup)
+    run_at_rest(loop, 20, 0.02)
+    if announced == "before":
+        loop.plant_state("b")
+    loop.forget()
+    if announced == "after":
+        loop.plant_state("b")
+    ref(loop, 0, 0.0)
+    out = meas(loop, 0, position=0.0)
+    twin.resync(0.0, 0.0)
+    assert out.command == twin.step(0.0, 0.0, rest(0.0)).u_servo
+    assert abs(out.command) < 0.01 and loop.resyncs == 1
+
+
 def test_state_values_count_what_happened(setup):
     """controller_state holds the counters, the output and the chosen strategy."""
     loop = loop_of(setup)

@@ -303,9 +303,12 @@ class ControllerLoop:
                 self.predicted_samples += 1
                 output = controller.step(None, None, ref)
         else:
-            if previous is None and ns != 0 or self._bad_run > limit or self.safe_stop:
-                # Joining a running plant, a gap too long to bridge, or back from the safe
-                # stop: start from the measurement, so the estimate does not jump.
+            joining = previous is None and (ns != 0 or controller.last is not None)
+            if joining or self._bad_run > limit or self.safe_stop:
+                # Joining a running plant (or, re-activated, any sample of a run: the core
+                # still holds the last run's estimate; only a fresh or reset one starts at
+                # sample 0 as offline), a gap too long to bridge, or back from the safe stop:
+                # start from the measurement, so the estimate does not jump.
                 self.resyncs += 1
                 controller.resync(*values, keep_adapted=keep)
                 if self.safe_stop:
