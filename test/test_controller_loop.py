@@ -392,6 +392,24 @@ def test_a_controller_reactivated_at_sample_0_starts_from_the_measurement(setup,
     assert abs(out.command) < 0.01 and loop.resyncs == 1
 
 
+def test_a_new_run_joined_at_its_first_sample_is_no_reset_announced_later(setup):
+    """Re-activated as the plant resets: its new run id, then its sample 0, joined.
+
+    That announcement is used up by the join: a replayed measurement of the run later is
+    rejected, not a plant reset.
+    """
+    loop = loop_of(setup)
+    run_at_rest(loop, 20, 0.02)
+    loop.forget()
+    loop.plant_state("b")
+    run_at_rest(loop, 5)
+    out = meas(loop, 2)                                   # replayed
+    assert out.command is None and out.rejected
+    assert loop.resets == 0 and loop.rejected["stamps"] == 1
+    ref(loop, 5)
+    assert meas(loop, 5).command is not None              # the loop goes on
+
+
 def test_state_values_count_what_happened(setup):
     """controller_state holds the counters, the output and the chosen strategy."""
     loop = loop_of(setup)

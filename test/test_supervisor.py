@@ -78,6 +78,20 @@ def test_the_first_plant_state_announces_nothing():
     assert sup.decide(0, True).action == REJECT
 
 
+def test_a_join_uses_up_an_announced_run_only_at_its_first_sample():
+    """Re-activated (the run kept) as a new one is announced: joined at 0, that is the run.
+
+    Joined at a later stamp (a straggler of the old run), the new run's sample 0 still resets.
+    """
+    for first, then in ((0, REJECT), (500, RESET)):
+        sup = SampleSupervisor(TS)
+        sup.run = "a"                                      # as ControllerLoop.forget leaves it
+        sup.plant_state("b")
+        assert sup.decide(first * TS, True).action == NEXT
+        assert sup.decide(first * TS + TS, True).action == NEXT
+        assert sup.decide(0, True).action == then
+
+
 def test_a_jump_back_needs_as_many_confirmations_as_a_jump_forward():
     """Three valid stamps of consecutive samples in a row, back or forward."""
     sup = running(1000)

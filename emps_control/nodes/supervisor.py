@@ -163,6 +163,10 @@ class SampleSupervisor:
         if last is None:
             if not valid:
                 return Decision(REJECT, "is the first one and its values are invalid")
+            if ns == 0:
+                # Joined at a run's first sample: a new run announced is this one. (Joined at a
+                # later one, which may be a straggler of the old run, its sample 0 resets.)
+                self.reset_announced = False
             return self._accept(ns, NEXT)
         if ns == last and not self.reset_announced:
             return Decision(REPEAT)
