@@ -286,6 +286,29 @@ def test_lost_measurements_are_bridged_with_the_held_command(setup):
     assert loop.missing_samples == 2 and loop.predicted_samples == 0
 
 
+def test_a_reference_after_a_lost_sample_still_goes_on_from_the_one_before(setup):
+    """Carriage at rest at 20 mm, a measurement lost: a spoofed reference after it is refused.
+
+    The lost sample's reference (the generator's answer to the sample before) announces the
+    next one; it was not used, so nothing was checked, and the spoofed reference was taken.
+    """
+    loop, twin = loop_of(setup), controller(setup)
+    twin.resync(0.0, 0.02)
+    for k in range(500, 520):
+        ref(loop, k, 0.02)
+        meas(loop, k, position=0.02)
+        twin.step(0.0, 0.02, rest(0.02))
+    ref(loop, 520, 0.02)                                 # the answer to 519; 520 is lost
+    ref(loop, 521, 0.02)                                 # the answer to 521
+    ref(loop, 521, 0.0)                                  # a spoofed copy after it
+    out = meas(loop, 521, position=0.02)
+    twin.hold_step()
+    assert out.command == twin.step(0.0, 0.02, rest(0.02)).u_servo
+    assert abs(out.command) < 0.01 and loop.rejected["references"] == 1
+    ref(loop, 522, 0.02)
+    assert meas(loop, 522, position=0.02).rejected == []         # the generator goes on
+
+
 def test_an_invalid_measurement_is_a_prediction_only_step(setup):
     """Values beyond the limits: counted, the observer predicts without correction."""
     loop, twin = started(setup)

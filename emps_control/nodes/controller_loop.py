@@ -67,6 +67,23 @@ class ReferenceChain:
         expect = self.expect
         return expect[1] if expect is not None and expect[0] == ns else None
 
+    def bridge(self, ns: int, kept: dict) -> None:
+        """Go on over the lost samples before ``ns`` with their ``kept`` references (stamp: entry).
+
+        A lost sample's reference that goes on from the one before announces the next, as if
+        used, so the reference after one lost sample (whose reference came with the answer to
+        the sample before) is checked as well: a spoofed one does not move a carriage at rest.
+        Without one the chain ends (the generator sends none for a sample after a lost one, and
+        its profile may have started moving meanwhile).
+        """
+        while self.expect is not None and self.expect[0] < ns:
+            at, expected = self.expect
+            entry = kept.get(at)
+            if entry is not None and not continuity_problem(entry[0][:3], expected):
+                self.expect = (at + self.period_ns, entry[1])
+            else:
+                self.expect = None
+
     def use(self, ns: int, entry, measured: float | None) -> tuple[ReferenceSample, str]:
         """Return the reference to step ``ns`` with and why the kept ``entry`` was refused.
 
@@ -268,6 +285,7 @@ class ControllerLoop:
             return
         values = self._meas.pop(ns)
         entry = self._refs.pop(ns)
+        self.chain.bridge(ns, self._refs)
         for pending in (self._meas, self._refs):
             for old in [s for s in pending if s < ns]:
                 del pending[old]
