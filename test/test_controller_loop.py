@@ -246,6 +246,29 @@ def test_a_bad_first_reference_holds_the_carriage_where_it_is_measured(setup, ho
     assert abs(out.command) < 0.01
 
 
+@pytest.mark.parametrize("announced", [(0.0, 0.0, 0.0), (0.0, 1e-9, 0.0)])
+def test_a_reference_announcing_a_jump_is_refused(setup, announced):
+    """Carriage at rest at 20 mm: a copy going on from it but announcing 0 mm is refused.
+
+    Taken, the generator's next reference no longer went on from it and was substituted with
+    the announced point: the carriage was driven to 0 (and, at rest there, held at 0 for good).
+    """
+    loop, twin = loop_of(setup), controller(setup)
+    twin.resync(0.0, 0.02)
+    for k in range(500, 520):
+        ref(loop, k, 0.02)
+        meas(loop, k, position=0.02)
+        twin.step(0.0, 0.02, rest(0.02))
+    ref(loop, 520, 0.02)
+    spoofed = ref(loop, 520, 0.02, following=announced)  # a copy after the real one
+    assert meas(loop, 520, position=0.02).command == twin.step(0.0, 0.02, rest(0.02)).u_servo
+    ref(loop, 521, 0.02)
+    out = meas(loop, 521, position=0.02)
+    assert out.command == twin.step(0.0, 0.02, rest(0.02)).u_servo
+    assert abs(out.command) < 0.01 and out.rejected == []
+    assert "more than it can move in one sample" in spoofed.rejected[0]
+
+
 def test_a_rejected_reference_does_not_replace_a_valid_one(setup):
     """A bad copy of a sample's reference after the real one leaves the real one."""
     loop, twin = loop_of(setup), controller(setup)

@@ -77,8 +77,9 @@ def reference_values(names, points, period_ns: int, limits: dict,
     in ns); the jerk is rebuilt as (a1 - a0) / Ts, as :attr:`ReferenceSample.jerk` is defined,
     and the next point is (position, velocity, acceleration) of ``carriage``. ``limits``: the
     controller's ``limits.travel``, ``limits.max_velocity``, ``limits.max_acceleration``,
-    ``limits.max_jerk``. ``announced``: (position, velocity, acceleration) that the valid
-    reference of the sample before gave for this one as its second point, or None.
+    ``limits.max_jerk`` (also bounding how far the second point may be from the first).
+    ``announced``: (position, velocity, acceleration) that the valid reference of the sample
+    before gave for this one as its second point, or None.
     """
     names = list(names)
     if "carriage" not in names:
@@ -106,13 +107,20 @@ def reference_values(names, points, period_ns: int, limits: dict,
     jerk = (pva[1][2] - pva[0][2]) / (period_ns * 1e-9)
     if abs(jerk) > limits["limits.max_jerk"]:
         return None, f"jerk {jerk!r} m/s^3 beyond +-{limits['limits.max_jerk']:g} m/s^3"
+    # The second point is what the next reference must go on from: not further from the first
+    # than a jerk within the limit takes it in one sample (at rest: 1.7e-7 m, under a count).
+    ts = period_ns * 1e-9
+    (p0, v0, a0), (p1, _, _) = pva
+    reach = ts * (abs(v0) + ts * (abs(a0) / 2 + ts * limits["limits.max_jerk"] / 6))
+    if abs(p1 - p0) > reach:
+        return None, (f"second point {p1!r} m is {abs(p1 - p0)!r} m from the first, more than "
+                      f"it can move in one sample ({reach:.3g} m)")
     if announced is not None:
         problem = continuity_problem(pva[0], announced)
         if problem:
             return None, problem
-    (p0, v0, a0), following = pva
     return (ReferenceSample(float(p0), float(v0), float(a0), float(jerk)),
-            tuple(float(v) for v in following)), ""
+            tuple(float(v) for v in pva[1])), ""
 
 
 def continuity_problem(point, announced) -> str:
