@@ -189,6 +189,25 @@ def test_a_jump_back_or_forward_needs_three_valid_samples_in_a_row(setup):
     assert loop.missing_samples == 2002                    # bridged over (past the limit)
 
 
+def test_a_spoofed_stamp_ahead_is_no_reset_when_the_plant_goes_on(setup):
+    """Carriage at rest at 20 mm; one measurement stamped 0.1 s ahead (answered by the generator).
+
+    The plant's next samples go back into the samples it skipped: rejected, never confirmed as
+    a clock jump back (that reset restarted the generator at its start position, 0 mm), until
+    the plant's clock passes the spoofed stamp and the loop goes on.
+    """
+    loop = loop_of(setup)
+    run_at_rest(loop, 520, 0.02)
+    ref(loop, 620, 0.02)
+    meas(loop, 620, position=0.02)
+    outs = [meas(loop, k, position=0.02) for k in range(520, 620)]
+    assert loop.resets == 0 and all(out.command is None and out.rejected for out in outs)
+    assert meas(loop, 620, position=0.02).command is not None     # answered again
+    ref(loop, 621, 0.02)
+    out = meas(loop, 621, position=0.02)
+    assert out.rejected == [] and abs(out.command) < 0.01 and loop.resets == 0
+
+
 def test_references_of_past_stepped_and_far_future_samples(setup):
     """The stepped sample's is a repeat, an older one stale, one > 1 s ahead rejected."""
     loop = loop_of(setup)

@@ -157,6 +157,26 @@ def test_an_announced_reset_restarts_the_run_at_rest(profile):
     assert answer.samples[0].offset == 0.0 and schedule.k_start == 0
 
 
+def test_a_spoofed_stamp_ahead_does_not_restart_the_run():
+    """One measurement 0.1 s ahead, then the plant's own samples: no reset, no restart at rest.
+
+    Confirmed as a clock jump back, they restarted the run at the profile's start position,
+    away from where the last run left the carriage.
+    """
+    profile = build_profile("unidirectional", load_config("reference", "reference_generator"))
+    schedule = ReferenceSchedule(profile, PERIOD_NS, autostart=True)
+    schedule.supervisor.plant_state("run-a")
+    end = math.ceil(profile.duration / 1e-3)
+    for k in range(end + 20):
+        schedule.answer(k, True)
+    hold = schedule.hold
+    assert hold != profile.start_position
+    schedule.answer(end + 120, True)                   # spoofed
+    actions = {schedule.answer(k, True).action for k in range(end + 20, end + 120)}
+    assert actions == {REJECT} and schedule.state == DONE and schedule.hold == hold
+    assert schedule.answer(end + 121, True).samples[-1].now.position == hold
+
+
 @pytest.mark.parametrize("ns, sample", [
     (7 * PERIOD_NS, (7, True)),
     (7 * PERIOD_NS + 1, (7, False)),

@@ -152,6 +152,7 @@ class SampleSupervisor:
         self.run: str | None = None         # the plant's run id, as last announced
         self.reset_announced = False        # the plant began a new run not yet seen here
         self._jump: list[int] = []          # valid stamps of a jump not yet confirmed
+        self._skipped: tuple[int, int] | None = None   # (last, first) around the last gap
 
     def plant_state(self, run: str) -> None:
         """Take the plant's run id: a new one announces a reset (or a restarted plant).
@@ -181,6 +182,13 @@ class SampleSupervisor:
         if ns <= last:
             if valid and self.reset_announced:
                 return self._accept(ns, RESET)
+            skipped = self._skipped
+            if skipped is not None and skipped[0] < ns <= skipped[1]:
+                # Back into samples a stamp ahead skipped: the plant's clock going on after a
+                # spoofed stamp, never a jump back to confirm (only a reset announced).
+                return Decision(REJECT, f"is from the past ({(last - ns) * 1e-9:.6f} s before "
+                                        "the last one), among the samples the stamp "
+                                        f"{skipped[1] * 1e-9:.6f} s skipped")
             if valid and self._confirmed(ns):
                 return self._accept(ns, RESET)
             return Decision(REJECT, f"is from the past ({(last - ns) * 1e-9:.6f} s before the "
@@ -202,8 +210,11 @@ class SampleSupervisor:
         return len(jump) >= self.confirm
 
     def _accept(self, ns: int, action: str) -> Decision:
-        self.last = ns
-        self._jump = []
         if action == RESET:
             self.reset_announced = False
+            self._skipped = None
+        elif self.last is not None and ns - self.last > self.period_ns:
+            self._skipped = (self.last, ns)
+        self.last = ns
+        self._jump = []
         return Decision(action)
