@@ -157,6 +157,32 @@ def test_a_reset_drops_what_is_pending_of_the_old_run(setup):
     assert meas(loop, 10).command is None                  # waits for the new run's reference
 
 
+def test_a_late_reference_of_the_old_run_is_not_used_in_the_new_one(setup):
+    """After a reset, the old run's answer to its last measurement comes late (500, at 20 mm).
+
+    When the new run, at rest at 0, got there after two lost measurements (nothing before to
+    check it against), it was used: +10 V towards 20 mm. It is the old run's: rejected; the
+    sample waits for the generator's answer to its measurement.
+    """
+    loop, twin = loop_of(setup), controller(setup)
+    run_at_rest(loop, 500, 0.02)
+    loop.plant_state("b")
+    meas(loop, 0)                                          # the new run: a reset
+    late = ref(loop, 500, 0.02)                            # the old run's answer to 499, late
+    twin.step(0.0, 0.0, rest(0.0))
+    assert ref(loop, 0).command is not None
+    for k in range(1, 498):
+        ref(loop, k)
+        meas(loop, k)
+        twin.step(0.0, 0.0, rest(0.0))
+    assert meas(loop, 500).command is None                 # 498, 499 lost
+    twin.hold_step()
+    twin.hold_step()
+    out = ref(loop, 500, 0.0)                              # the generator's answer to it
+    assert out.command == twin.step(0.0, 0.0, rest(0.0)).u_servo and abs(out.command) < 0.01
+    assert "the last run's" in late.rejected[0] and loop.rejected["references"] == 1
+
+
 @pytest.mark.parametrize("keep", [True, False])
 def test_a_reset_keeps_the_adapted_breakaway_only_if_told(setup, keep):
     """resync.keep_adapted decides whether the adapted M_S+ survives a plant reset."""

@@ -135,6 +135,7 @@ class ControllerLoop:
         self.missing_samples = 0       # never received (the plant held the last command)
         self.safe_stop_samples = 0     # answered with the safe output 0 V
         self.supervisor = SampleSupervisor(period_ns)
+        self._old_run_until: int | None = None   # the last sample a run before a reset reached
         self.forget()
 
     def forget(self) -> None:
@@ -146,6 +147,7 @@ class ControllerLoop:
         self.supervisor = SampleSupervisor(self.period_ns)
         self.supervisor.run = run
         self.chain = ReferenceChain(self.period_ns)
+        self._old_run_until = None
         self._drop_pending()
 
     def _drop_pending(self) -> None:
@@ -168,6 +170,7 @@ class ControllerLoop:
             return self._reject(out, "stamps", f"measurement stamp {ns * 1e-9:.9f} s is not on "
                                 f"the sample grid ({self.period_ns} ns)")
         values, problem = measurement_values(names, positions, velocities, limits)
+        before = self.supervisor.last
         decision = self.supervisor.decide(ns, values is not None)
         if decision.action == REJECT:
             detail = f" (values: {problem})" if problem else ""
@@ -182,7 +185,7 @@ class ControllerLoop:
                 self._try_step(out, limits)
             return out
         if decision.action == RESET:
-            self._plant_reset(out, limits)
+            self._plant_reset(out, limits, before)
         if problem:
             self._reject(out, "measurements", f"measurement at {ns * 1e-9:.6f} s: {problem}; "
                          "prediction-only observer step")
@@ -210,6 +213,13 @@ class ControllerLoop:
         if last is not None and ns - last > self.supervisor.window_ns:
             return self._reject(out, "references", f"reference at {ns * 1e-9:.6f} s: "
                                 f"{(ns - last) * 1e-9:.6f} s after the last measurement")
+        old_run = self._old_run_until
+        if old_run is not None and ns <= old_run and ns - last > 2 * self.period_ns:
+            # The generator answers measurement k with k + 1 (this node may be one behind):
+            # one for a sample further ahead, up to where the run before the reset had come,
+            # is that run's answer, late.
+            return self._reject(out, "references", f"reference at {ns * 1e-9:.6f} s: the last "
+                                f"run's (it reached {old_run * 1e-9:.6f} s), after the reset")
         parsed, problem = reference_values(names, points, self.period_ns, limits,
                                            self.chain.expected(ns))
         if problem:
@@ -255,9 +265,14 @@ class ControllerLoop:
         self._reject(out, "references", f"reference at {ns * 1e-9:.6f} s: {problem}; "
                      "using the predicted / held reference")
 
-    def _plant_reset(self, out: Outcome, limits: dict) -> None:
-        """Start over: a new plant run begins at ``out.ns`` (see :class:`SampleSupervisor`)."""
+    def _plant_reset(self, out: Outcome, limits: dict, old_last: int) -> None:
+        """Start over: a new plant run begins at ``out.ns`` (see :class:`SampleSupervisor`).
+
+        ``old_last``: the last measurement of the run before, whose references to come are
+        refused until the new run gets near (:meth:`reference`).
+        """
         self.resets += 1
+        self._old_run_until = old_last + self.period_ns
         keep = bool(limits["resync.keep_adapted"])
         self.controller.reset(keep_adapted=keep)
         # What is pending belongs to the old run (the new run's references come after its
