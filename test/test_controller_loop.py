@@ -147,6 +147,24 @@ def test_a_rejected_measurement_is_no_reset(setup):
     assert loop.resyncs == 0                               # a reset starts like offline
 
 
+def test_an_announced_reset_is_taken_only_at_sample_0(setup):
+    """After the new run id, a replayed measurement of the old run (sample 200) is no reset.
+
+    A new run begins at sample 0. Taken as the reset, the replay put the last stamp at 200:
+    the new run's sample 0 was then rejected each time the plant offered it again, and the
+    loop never closed.
+    """
+    loop, twin = loop_of(setup), controller(setup)
+    run_at_rest(loop, 500, 0.02)
+    loop.plant_state("b")
+    meas(loop, 200, position=0.02)                         # replayed
+    for _ in range(3):
+        meas(loop, 0)                                      # the new run's, offered again
+    out = ref(loop, 0)
+    assert out.command == twin.step(0.0, 0.0, rest(0.0)).u_servo
+    assert loop.resets == 1 and loop.rejected["stamps"] == 1
+
+
 def test_a_reset_drops_what_is_pending_of_the_old_run(setup):
     """A reference kept for the old run is not used in the new one."""
     loop = loop_of(setup)

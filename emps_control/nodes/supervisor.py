@@ -3,9 +3,10 @@
 The controller and the reference generator follow the plant's time through the measurement
 stamps. One stale, replayed, empty or spoofed message must not restart their run: a stamp that
 goes back is a new plant run only when the plant announces one (a new ``run`` in its
-``plant_state``) or when ``CONFIRM`` valid measurements of consecutive samples come in a
-row, the same confirmation a jump forward needs. Everything else that goes back is rejected, and a
-rejected message changes nothing: the nodes validate first (stamp and values) and act after.
+``plant_state``, taken by the run's sample 0) or when ``CONFIRM`` valid measurements of
+consecutive samples come in a row, the same confirmation a jump forward needs. Everything else
+that goes back is rejected, and a rejected message changes nothing: the nodes validate first
+(stamp and values) and act after.
 
 Kept free of rclpy so that the rule is unit-tested in milliseconds and both nodes answer the
 same samples.
@@ -180,7 +181,8 @@ class SampleSupervisor:
         if ns == last and not self.reset_announced:
             return Decision(REPEAT)
         if ns <= last:
-            if valid and self.reset_announced:
+            if valid and self.reset_announced and ns == 0:
+                # A new run begins at sample 0: a stamp going back elsewhere is a replay.
                 return self._accept(ns, RESET)
             skipped = self._skipped
             if skipped is not None and skipped[0] < ns <= skipped[1]:
