@@ -395,6 +395,31 @@ def test_a_reference_after_a_lost_sample_still_goes_on_from_the_one_before(setup
     assert meas(loop, 522, position=0.02).rejected == []         # the generator goes on
 
 
+def test_a_spoofed_reference_for_lost_samples_does_not_end_the_chain(setup):
+    """At rest at 20 mm, 519 and 520 lost; spoofed references at 0 mm for 520 and 521, early.
+
+    Only the spoof was kept for 520 (the generator sends none after a lost measurement): it
+    did not go on from 519's and so ended the chain, and the spoof for 521 was used as it came:
+    -10 V. Refused as it would be at a step, the substitute at rest goes on.
+    """
+    loop, twin = loop_of(setup), controller(setup)
+    twin.resync(0.0, 0.02)
+    for k in range(500, 519):
+        ref(loop, k, 0.02)
+        meas(loop, k, position=0.02)
+        twin.step(0.0, 0.02, rest(0.02))
+    for k in (520, 521):
+        ref(loop, k, 0.0)                                # spoofed, before anything checks them
+    ref(loop, 519, 0.02)                                 # the answer to 518
+    out = meas(loop, 521, position=0.02)
+    twin.hold_step()
+    twin.hold_step()
+    assert out.command == twin.step(0.0, 0.02, rest(0.02)).u_servo
+    assert abs(out.command) < 0.01
+    ref(loop, 522, 0.02)
+    assert meas(loop, 522, position=0.02).rejected == []         # the generator goes on
+
+
 def test_an_invalid_measurement_is_a_prediction_only_step(setup):
     """Values beyond the limits: counted, the observer predicts without correction."""
     loop, twin = started(setup)

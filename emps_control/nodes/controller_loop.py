@@ -70,19 +70,25 @@ class ReferenceChain:
     def bridge(self, ns: int, kept: dict) -> None:
         """Go on over the lost samples before ``ns`` with their ``kept`` references (stamp: entry).
 
-        A lost sample's reference that goes on from the one before announces the next, as if
-        used, so the reference after one lost sample (whose reference came with the answer to
-        the sample before) is checked as well: a spoofed one does not move a carriage at rest.
-        Without one the chain ends (the generator sends none for a sample after a lost one, and
-        its profile may have started moving meanwhile).
+        A lost sample's kept reference is taken or refused as at a step (:meth:`use`), so the
+        reference after one lost sample (whose reference came with the answer to the sample
+        before) is checked as well: a spoofed one does not move a carriage at rest. Without
+        one the chain ends (the generator sends none for a sample after a lost one, and its
+        profile may have started moving meanwhile).
         """
         while self.expect is not None and self.expect[0] < ns:
             at, expected = self.expect
-            entry = kept.get(at)
-            if entry is not None and not continuity_problem(entry[0][:3], expected):
-                self.expect = (at + self.period_ns, entry[1])
-            else:
+            if at not in kept:
                 self.expect = None
+                return
+            entry = kept[at]
+            if entry is not None and not continuity_problem(entry[0][:3], expected):
+                following = entry[1]
+            elif expected[1] == 0.0 and expected[2] == 0.0:
+                following = expected             # its substitute, at rest
+            else:
+                following = None
+            self.expect = (at + self.period_ns, following) if following is not None else None
 
     def use(self, ns: int, entry, measured: float | None) -> tuple[ReferenceSample, str]:
         """Return the reference to step ``ns`` with and why the kept ``entry`` was refused.
