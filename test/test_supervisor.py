@@ -108,6 +108,18 @@ def test_a_jump_back_needs_as_many_confirmations_as_a_jump_forward():
     assert [sup.decide(k * TS, True).action for k in (4100, 4300, 4500)] == [REJECT] * 3
 
 
+def test_the_plant_going_on_after_two_spoofed_stamps_ahead_is_no_reset():
+    """Stamps 0.1 s, then 0.38 s ahead (the second taken from the first): no jump back.
+
+    Only the last gap was kept, from the first spoofed stamp on: the plant's own samples,
+    before both, were confirmed as a clock jump back at the third.
+    """
+    sup = running(519)
+    assert [sup.decide(k * TS, True).action for k in (620, 900)] == [NEXT, NEXT]
+    assert {sup.decide(k * TS, True).action for k in range(520, 900)} == {REJECT}
+    assert sup.decide(901 * TS, True).action == NEXT
+
+
 def test_scattered_replays_never_confirm():
     """Old messages replayed between real samples never add up to a jump."""
     sup = running()

@@ -153,7 +153,7 @@ class SampleSupervisor:
         self.run: str | None = None         # the plant's run id, as last announced
         self.reset_announced = False        # the plant began a new run not yet seen here
         self._jump: list[int] = []          # valid stamps of a jump not yet confirmed
-        self._skipped: tuple[int, int] | None = None   # (last, first) around the last gap
+        self._skipped: tuple[int, int] | None = None   # (before, after) the last gap(s)
 
     def plant_state(self, run: str) -> None:
         """Take the plant's run id: a new one announces a reset (or a restarted plant).
@@ -216,7 +216,10 @@ class SampleSupervisor:
             self.reset_announced = False
             self._skipped = None
         elif self.last is not None and ns - self.last > self.period_ns:
-            self._skipped = (self.last, ns)
+            skipped = self._skipped
+            # A gap right after one not yet gone through: the plant's clock is still before both.
+            start = skipped[0] if skipped is not None and skipped[1] == self.last else self.last
+            self._skipped = (start, ns)
         self.last = ns
         self._jump = []
         return Decision(action)
