@@ -147,6 +147,24 @@ def test_a_rejected_measurement_is_no_reset(setup):
     assert loop.resyncs == 0                               # a reset starts like offline
 
 
+def test_an_announced_reset_is_taken_only_at_sample_0(setup):
+    """After the new run id, a replayed measurement of the old run (sample 200) is no reset.
+
+    A new run begins at sample 0. Taken as the reset, the replay put the last stamp at 200:
+    the new run's sample 0 was then rejected each time the plant offered it again, and the
+    loop never closed.
+    """
+    loop, twin = loop_of(setup), controller(setup)
+    run_at_rest(loop, 500, 0.02)
+    loop.plant_state("b")
+    meas(loop, 200, position=0.02)                         # replayed
+    for _ in range(3):
+        meas(loop, 0)                                      # the new run's, offered again
+    out = ref(loop, 0)
+    assert out.command == twin.step(0.0, 0.0, rest(0.0)).u_servo
+    assert loop.resets == 1 and loop.rejected["stamps"] == 1
+
+
 def test_a_reset_drops_what_is_pending_of_the_old_run(setup):
     """A reference kept for the old run is not used in the new one."""
     loop = loop_of(setup)
@@ -155,6 +173,32 @@ def test_a_reset_drops_what_is_pending_of_the_old_run(setup):
     loop.plant_state("b")
     meas(loop, 0)
     assert meas(loop, 10).command is None                  # waits for the new run's reference
+
+
+def test_a_late_reference_of_the_old_run_is_not_used_in_the_new_one(setup):
+    """After a reset, the old run's answer to its last measurement comes late (500, at 20 mm).
+
+    When the new run, at rest at 0, got there after two lost measurements (nothing before to
+    check it against), it was used: +10 V towards 20 mm. It is the old run's: rejected; the
+    sample waits for the generator's answer to its measurement.
+    """
+    loop, twin = loop_of(setup), controller(setup)
+    run_at_rest(loop, 500, 0.02)
+    loop.plant_state("b")
+    meas(loop, 0)                                          # the new run: a reset
+    late = ref(loop, 500, 0.02)                            # the old run's answer to 499, late
+    twin.step(0.0, 0.0, rest(0.0))
+    assert ref(loop, 0).command is not None
+    for k in range(1, 498):
+        ref(loop, k)
+        meas(loop, k)
+        twin.step(0.0, 0.0, rest(0.0))
+    assert meas(loop, 500).command is None                 # 498, 499 lost
+    twin.hold_step()
+    twin.hold_step()
+    out = ref(loop, 500, 0.0)                              # the generator's answer to it
+    assert out.command == twin.step(0.0, 0.0, rest(0.0)).u_servo and abs(out.command) < 0.01
+    assert "the last run's" in late.rejected[0] and loop.rejected["references"] == 1
 
 
 @pytest.mark.parametrize("keep", [True, False])
@@ -187,6 +231,25 @@ def test_a_jump_back_or_forward_needs_three_valid_samples_in_a_row(setup):
     assert meas(loop, 2105).rejected == [] and loop.resets == 1          # the third: taken
     assert ref(loop, 2105).command is not None
     assert loop.missing_samples == 2002                    # bridged over (past the limit)
+
+
+def test_a_spoofed_stamp_ahead_is_no_reset_when_the_plant_goes_on(setup):
+    """Carriage at rest at 20 mm; one measurement stamped 0.1 s ahead (answered by the generator).
+
+    The plant's next samples go back into the samples it skipped: rejected, never confirmed as
+    a clock jump back (that reset restarted the generator at its start position, 0 mm), until
+    the plant's clock passes the spoofed stamp and the loop goes on.
+    """
+    loop = loop_of(setup)
+    run_at_rest(loop, 520, 0.02)
+    ref(loop, 620, 0.02)
+    meas(loop, 620, position=0.02)
+    outs = [meas(loop, k, position=0.02) for k in range(520, 620)]
+    assert loop.resets == 0 and all(out.command is None and out.rejected for out in outs)
+    assert meas(loop, 620, position=0.02).command is not None     # answered again
+    ref(loop, 621, 0.02)
+    out = meas(loop, 621, position=0.02)
+    assert out.rejected == [] and abs(out.command) < 0.01 and loop.resets == 0
 
 
 def test_references_of_past_stepped_and_far_future_samples(setup):
@@ -246,6 +309,29 @@ def test_a_bad_first_reference_holds_the_carriage_where_it_is_measured(setup, ho
     assert abs(out.command) < 0.01
 
 
+@pytest.mark.parametrize("announced", [(0.0, 0.0, 0.0), (0.0, 1e-9, 0.0)])
+def test_a_reference_announcing_a_jump_is_refused(setup, announced):
+    """Carriage at rest at 20 mm: a copy going on from it but announcing 0 mm is refused.
+
+    Taken, the generator's next reference no longer went on from it and was substituted with
+    the announced point: the carriage was driven to 0 (and, at rest there, held at 0 for good).
+    """
+    loop, twin = loop_of(setup), controller(setup)
+    twin.resync(0.0, 0.02)
+    for k in range(500, 520):
+        ref(loop, k, 0.02)
+        meas(loop, k, position=0.02)
+        twin.step(0.0, 0.02, rest(0.02))
+    ref(loop, 520, 0.02)
+    spoofed = ref(loop, 520, 0.02, following=announced)  # a copy after the real one
+    assert meas(loop, 520, position=0.02).command == twin.step(0.0, 0.02, rest(0.02)).u_servo
+    ref(loop, 521, 0.02)
+    out = meas(loop, 521, position=0.02)
+    assert out.command == twin.step(0.0, 0.02, rest(0.02)).u_servo
+    assert abs(out.command) < 0.01 and out.rejected == []
+    assert "more than it can move in one sample" in spoofed.rejected[0]
+
+
 def test_a_rejected_reference_does_not_replace_a_valid_one(setup):
     """A bad copy of a sample's reference after the real one leaves the real one."""
     loop, twin = loop_of(setup), controller(setup)
@@ -284,6 +370,54 @@ def test_lost_measurements_are_bridged_with_the_held_command(setup):
     twin.hold_step()
     assert out.output == twin.step(0.0, 0.0001, rest(0.001))
     assert loop.missing_samples == 2 and loop.predicted_samples == 0
+
+
+def test_a_reference_after_a_lost_sample_still_goes_on_from_the_one_before(setup):
+    """Carriage at rest at 20 mm, a measurement lost: a spoofed reference after it is refused.
+
+    The lost sample's reference (the generator's answer to the sample before) announces the
+    next one; it was not used, so nothing was checked, and the spoofed reference was taken.
+    """
+    loop, twin = loop_of(setup), controller(setup)
+    twin.resync(0.0, 0.02)
+    for k in range(500, 520):
+        ref(loop, k, 0.02)
+        meas(loop, k, position=0.02)
+        twin.step(0.0, 0.02, rest(0.02))
+    ref(loop, 520, 0.02)                                 # the answer to 519; 520 is lost
+    ref(loop, 521, 0.02)                                 # the answer to 521
+    ref(loop, 521, 0.0)                                  # a spoofed copy after it
+    out = meas(loop, 521, position=0.02)
+    twin.hold_step()
+    assert out.command == twin.step(0.0, 0.02, rest(0.02)).u_servo
+    assert abs(out.command) < 0.01 and loop.rejected["references"] == 1
+    ref(loop, 522, 0.02)
+    assert meas(loop, 522, position=0.02).rejected == []         # the generator goes on
+
+
+def test_a_spoofed_reference_for_lost_samples_does_not_end_the_chain(setup):
+    """At rest at 20 mm, 519 and 520 lost; spoofed references at 0 mm for 520 and 521, early.
+
+    Only the spoof was kept for 520 (the generator sends none after a lost measurement): it
+    did not go on from 519's and so ended the chain, and the spoof for 521 was used as it came:
+    -10 V. Refused as it would be at a step, the substitute at rest goes on.
+    """
+    loop, twin = loop_of(setup), controller(setup)
+    twin.resync(0.0, 0.02)
+    for k in range(500, 519):
+        ref(loop, k, 0.02)
+        meas(loop, k, position=0.02)
+        twin.step(0.0, 0.02, rest(0.02))
+    for k in (520, 521):
+        ref(loop, k, 0.0)                                # spoofed, before anything checks them
+    ref(loop, 519, 0.02)                                 # the answer to 518
+    out = meas(loop, 521, position=0.02)
+    twin.hold_step()
+    twin.hold_step()
+    assert out.command == twin.step(0.0, 0.02, rest(0.02)).u_servo
+    assert abs(out.command) < 0.01
+    ref(loop, 522, 0.02)
+    assert meas(loop, 522, position=0.02).rejected == []         # the generator goes on
 
 
 def test_an_invalid_measurement_is_a_prediction_only_step(setup):
@@ -368,6 +502,46 @@ def test_forget_keeps_the_plant_run(setup):
     ref(loop, 7)
     meas(loop, 7)
     assert loop.resets == 0 and loop.resyncs == 1
+
+
+@pytest.mark.parametrize("announced", ["before", "after", "never"])
+def test_a_controller_reactivated_at_sample_0_starts_from_the_measurement(setup, announced):
+    """Re-activated (``forget``) on a plant reset meanwhile: sample 0 is joined with a resync.
+
+    The core still holds the last run's estimate (at rest at 20 mm); stepped from it, the
+    carriage at rest at 0 with its reference at 0 is driven away. The new run id may come
+    before or after the re-activation (or the plant_state not yet at all).
+    """
+    loop, twin = loop_of(setup), controller(setup)
+    run_at_rest(loop, 20, 0.02)
+    if announced == "before":
+        loop.plant_state("b")
+    loop.forget()
+    if announced == "after":
+        loop.plant_state("b")
+    ref(loop, 0, 0.0)
+    out = meas(loop, 0, position=0.0)
+    twin.resync(0.0, 0.0)
+    assert out.command == twin.step(0.0, 0.0, rest(0.0)).u_servo
+    assert abs(out.command) < 0.01 and loop.resyncs == 1
+
+
+def test_a_new_run_joined_at_its_first_sample_is_no_reset_announced_later(setup):
+    """Re-activated as the plant resets: its new run id, then its sample 0, joined.
+
+    That announcement is used up by the join: a replayed measurement of the run later is
+    rejected, not a plant reset.
+    """
+    loop = loop_of(setup)
+    run_at_rest(loop, 20, 0.02)
+    loop.forget()
+    loop.plant_state("b")
+    run_at_rest(loop, 5)
+    out = meas(loop, 2)                                   # replayed
+    assert out.command is None and out.rejected
+    assert loop.resets == 0 and loop.rejected["stamps"] == 1
+    ref(loop, 5)
+    assert meas(loop, 5).command is not None              # the loop goes on
 
 
 def test_state_values_count_what_happened(setup):

@@ -78,6 +78,20 @@ def test_the_first_plant_state_announces_nothing():
     assert sup.decide(0, True).action == REJECT
 
 
+def test_a_join_uses_up_an_announced_run_only_at_its_first_sample():
+    """Re-activated (the run kept) as a new one is announced: joined at 0, that is the run.
+
+    Joined at a later stamp (a straggler of the old run), the new run's sample 0 still resets.
+    """
+    for first, then in ((0, REJECT), (500, RESET)):
+        sup = SampleSupervisor(TS)
+        sup.run = "a"                                      # as ControllerLoop.forget leaves it
+        sup.plant_state("b")
+        assert sup.decide(first * TS, True).action == NEXT
+        assert sup.decide(first * TS + TS, True).action == NEXT
+        assert sup.decide(0, True).action == then
+
+
 def test_a_jump_back_needs_as_many_confirmations_as_a_jump_forward():
     """Three valid stamps of consecutive samples in a row, back or forward."""
     sup = running(1000)
@@ -92,6 +106,18 @@ def test_a_jump_back_needs_as_many_confirmations_as_a_jump_forward():
     assert forward == [REJECT, REJECT, NEXT]
     # not consecutive samples: stale, spoofed and replayed stamps in some order
     assert [sup.decide(k * TS, True).action for k in (4100, 4300, 4500)] == [REJECT] * 3
+
+
+def test_the_plant_going_on_after_two_spoofed_stamps_ahead_is_no_reset():
+    """Stamps 0.1 s, then 0.38 s ahead (the second taken from the first): no jump back.
+
+    Only the last gap was kept, from the first spoofed stamp on: the plant's own samples,
+    before both, were confirmed as a clock jump back at the third.
+    """
+    sup = running(519)
+    assert [sup.decide(k * TS, True).action for k in (620, 900)] == [NEXT, NEXT]
+    assert {sup.decide(k * TS, True).action for k in range(520, 900)} == {REJECT}
+    assert sup.decide(901 * TS, True).action == NEXT
 
 
 def test_scattered_replays_never_confirm():

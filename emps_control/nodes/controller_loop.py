@@ -67,6 +67,29 @@ class ReferenceChain:
         expect = self.expect
         return expect[1] if expect is not None and expect[0] == ns else None
 
+    def bridge(self, ns: int, kept: dict) -> None:
+        """Go on over the lost samples before ``ns`` with their ``kept`` references (stamp: entry).
+
+        A lost sample's kept reference is taken or refused as at a step (:meth:`use`), so the
+        reference after one lost sample (whose reference came with the answer to the sample
+        before) is checked as well: a spoofed one does not move a carriage at rest. Without
+        one the chain ends (the generator sends none for a sample after a lost one, and its
+        profile may have started moving meanwhile).
+        """
+        while self.expect is not None and self.expect[0] < ns:
+            at, expected = self.expect
+            if at not in kept:
+                self.expect = None
+                return
+            entry = kept[at]
+            if entry is not None and not continuity_problem(entry[0][:3], expected):
+                following = entry[1]
+            elif expected[1] == 0.0 and expected[2] == 0.0:
+                following = expected             # its substitute, at rest
+            else:
+                following = None
+            self.expect = (at + self.period_ns, following) if following is not None else None
+
     def use(self, ns: int, entry, measured: float | None) -> tuple[ReferenceSample, str]:
         """Return the reference to step ``ns`` with and why the kept ``entry`` was refused.
 
@@ -118,6 +141,7 @@ class ControllerLoop:
         self.missing_samples = 0       # never received (the plant held the last command)
         self.safe_stop_samples = 0     # answered with the safe output 0 V
         self.supervisor = SampleSupervisor(period_ns)
+        self._old_run_until: int | None = None   # the last sample a run before a reset reached
         self.forget()
 
     def forget(self) -> None:
@@ -129,6 +153,7 @@ class ControllerLoop:
         self.supervisor = SampleSupervisor(self.period_ns)
         self.supervisor.run = run
         self.chain = ReferenceChain(self.period_ns)
+        self._old_run_until = None
         self._drop_pending()
 
     def _drop_pending(self) -> None:
@@ -151,6 +176,7 @@ class ControllerLoop:
             return self._reject(out, "stamps", f"measurement stamp {ns * 1e-9:.9f} s is not on "
                                 f"the sample grid ({self.period_ns} ns)")
         values, problem = measurement_values(names, positions, velocities, limits)
+        before = self.supervisor.last
         decision = self.supervisor.decide(ns, values is not None)
         if decision.action == REJECT:
             detail = f" (values: {problem})" if problem else ""
@@ -165,7 +191,7 @@ class ControllerLoop:
                 self._try_step(out, limits)
             return out
         if decision.action == RESET:
-            self._plant_reset(out, limits)
+            self._plant_reset(out, limits, before)
         if problem:
             self._reject(out, "measurements", f"measurement at {ns * 1e-9:.6f} s: {problem}; "
                          "prediction-only observer step")
@@ -193,6 +219,13 @@ class ControllerLoop:
         if last is not None and ns - last > self.supervisor.window_ns:
             return self._reject(out, "references", f"reference at {ns * 1e-9:.6f} s: "
                                 f"{(ns - last) * 1e-9:.6f} s after the last measurement")
+        old_run = self._old_run_until
+        if old_run is not None and ns <= old_run and ns - last > 2 * self.period_ns:
+            # The generator answers measurement k with k + 1 (this node may be one behind):
+            # one for a sample further ahead, up to where the run before the reset had come,
+            # is that run's answer, late.
+            return self._reject(out, "references", f"reference at {ns * 1e-9:.6f} s: the last "
+                                f"run's (it reached {old_run * 1e-9:.6f} s), after the reset")
         parsed, problem = reference_values(names, points, self.period_ns, limits,
                                            self.chain.expected(ns))
         if problem:
@@ -238,9 +271,14 @@ class ControllerLoop:
         self._reject(out, "references", f"reference at {ns * 1e-9:.6f} s: {problem}; "
                      "using the predicted / held reference")
 
-    def _plant_reset(self, out: Outcome, limits: dict) -> None:
-        """Start over: a new plant run begins at ``out.ns`` (see :class:`SampleSupervisor`)."""
+    def _plant_reset(self, out: Outcome, limits: dict, old_last: int) -> None:
+        """Start over: a new plant run begins at ``out.ns`` (see :class:`SampleSupervisor`).
+
+        ``old_last``: the last measurement of the run before, whose references to come are
+        refused until the new run gets near (:meth:`reference`).
+        """
         self.resets += 1
+        self._old_run_until = old_last + self.period_ns
         keep = bool(limits["resync.keep_adapted"])
         self.controller.reset(keep_adapted=keep)
         # What is pending belongs to the old run (the new run's references come after its
@@ -268,6 +306,7 @@ class ControllerLoop:
             return
         values = self._meas.pop(ns)
         entry = self._refs.pop(ns)
+        self.chain.bridge(ns, self._refs)
         for pending in (self._meas, self._refs):
             for old in [s for s in pending if s < ns]:
                 del pending[old]
@@ -303,9 +342,12 @@ class ControllerLoop:
                 self.predicted_samples += 1
                 output = controller.step(None, None, ref)
         else:
-            if previous is None and ns != 0 or self._bad_run > limit or self.safe_stop:
-                # Joining a running plant, a gap too long to bridge, or back from the safe
-                # stop: start from the measurement, so the estimate does not jump.
+            joining = previous is None and (ns != 0 or controller.last is not None)
+            if joining or self._bad_run > limit or self.safe_stop:
+                # Joining a running plant (or, re-activated, any sample of a run: the core
+                # still holds the last run's estimate; only a fresh or reset one starts at
+                # sample 0 as offline), a gap too long to bridge, or back from the safe stop:
+                # start from the measurement, so the estimate does not jump.
                 self.resyncs += 1
                 controller.resync(*values, keep_adapted=keep)
                 if self.safe_stop:

@@ -3,9 +3,10 @@
 The controller and the reference generator follow the plant's time through the measurement
 stamps. One stale, replayed, empty or spoofed message must not restart their run: a stamp that
 goes back is a new plant run only when the plant announces one (a new ``run`` in its
-``plant_state``) or when ``CONFIRM`` valid measurements of consecutive samples come in a
-row, the same confirmation a jump forward needs. Everything else that goes back is rejected, and a
-rejected message changes nothing: the nodes validate first (stamp and values) and act after.
+``plant_state``, taken by the run's sample 0) or when ``CONFIRM`` valid measurements of
+consecutive samples come in a row, the same confirmation a jump forward needs. Everything else
+that goes back is rejected, and a rejected message changes nothing: the nodes validate first
+(stamp and values) and act after.
 
 Kept free of rclpy so that the rule is unit-tested in milliseconds and both nodes answer the
 same samples.
@@ -77,8 +78,9 @@ def reference_values(names, points, period_ns: int, limits: dict,
     in ns); the jerk is rebuilt as (a1 - a0) / Ts, as :attr:`ReferenceSample.jerk` is defined,
     and the next point is (position, velocity, acceleration) of ``carriage``. ``limits``: the
     controller's ``limits.travel``, ``limits.max_velocity``, ``limits.max_acceleration``,
-    ``limits.max_jerk``. ``announced``: (position, velocity, acceleration) that the valid
-    reference of the sample before gave for this one as its second point, or None.
+    ``limits.max_jerk`` (also bounding how far the second point may be from the first).
+    ``announced``: (position, velocity, acceleration) that the valid reference of the sample
+    before gave for this one as its second point, or None.
     """
     names = list(names)
     if "carriage" not in names:
@@ -106,13 +108,20 @@ def reference_values(names, points, period_ns: int, limits: dict,
     jerk = (pva[1][2] - pva[0][2]) / (period_ns * 1e-9)
     if abs(jerk) > limits["limits.max_jerk"]:
         return None, f"jerk {jerk!r} m/s^3 beyond +-{limits['limits.max_jerk']:g} m/s^3"
+    # The second point is what the next reference must go on from: not further from the first
+    # than a jerk within the limit takes it in one sample (at rest: 1.7e-7 m, under a count).
+    ts = period_ns * 1e-9
+    (p0, v0, a0), (p1, _, _) = pva
+    reach = ts * (abs(v0) + ts * (abs(a0) / 2 + ts * limits["limits.max_jerk"] / 6))
+    if abs(p1 - p0) > reach:
+        return None, (f"second point {p1!r} m is {abs(p1 - p0)!r} m from the first, more than "
+                      f"it can move in one sample ({reach:.3g} m)")
     if announced is not None:
         problem = continuity_problem(pva[0], announced)
         if problem:
             return None, problem
-    (p0, v0, a0), following = pva
     return (ReferenceSample(float(p0), float(v0), float(a0), float(jerk)),
-            tuple(float(v) for v in following)), ""
+            tuple(float(v) for v in pva[1])), ""
 
 
 def continuity_problem(point, announced) -> str:
@@ -144,6 +153,7 @@ class SampleSupervisor:
         self.run: str | None = None         # the plant's run id, as last announced
         self.reset_announced = False        # the plant began a new run not yet seen here
         self._jump: list[int] = []          # valid stamps of a jump not yet confirmed
+        self._skipped: tuple[int, int] | None = None   # (before, after) the last gap(s)
 
     def plant_state(self, run: str) -> None:
         """Take the plant's run id: a new one announces a reset (or a restarted plant).
@@ -163,12 +173,24 @@ class SampleSupervisor:
         if last is None:
             if not valid:
                 return Decision(REJECT, "is the first one and its values are invalid")
+            if ns == 0:
+                # Joined at a run's first sample: a new run announced is this one. (Joined at a
+                # later one, which may be a straggler of the old run, its sample 0 resets.)
+                self.reset_announced = False
             return self._accept(ns, NEXT)
         if ns == last and not self.reset_announced:
             return Decision(REPEAT)
         if ns <= last:
-            if valid and self.reset_announced:
+            if valid and self.reset_announced and ns == 0:
+                # A new run begins at sample 0: a stamp going back elsewhere is a replay.
                 return self._accept(ns, RESET)
+            skipped = self._skipped
+            if skipped is not None and skipped[0] < ns <= skipped[1]:
+                # Back into samples a stamp ahead skipped: the plant's clock going on after a
+                # spoofed stamp, never a jump back to confirm (only a reset announced).
+                return Decision(REJECT, f"is from the past ({(last - ns) * 1e-9:.6f} s before "
+                                        "the last one), among the samples the stamp "
+                                        f"{skipped[1] * 1e-9:.6f} s skipped")
             if valid and self._confirmed(ns):
                 return self._accept(ns, RESET)
             return Decision(REJECT, f"is from the past ({(last - ns) * 1e-9:.6f} s before the "
@@ -190,8 +212,14 @@ class SampleSupervisor:
         return len(jump) >= self.confirm
 
     def _accept(self, ns: int, action: str) -> Decision:
-        self.last = ns
-        self._jump = []
         if action == RESET:
             self.reset_announced = False
+            self._skipped = None
+        elif self.last is not None and ns - self.last > self.period_ns:
+            skipped = self._skipped
+            # A gap right after one not yet gone through: the plant's clock is still before both.
+            start = skipped[0] if skipped is not None and skipped[1] == self.last else self.last
+            self._skipped = (start, ns)
+        self.last = ns
+        self._jump = []
         return Decision(action)
