@@ -8,10 +8,9 @@ SIGINT all). The bag is then read back with rosbags: every per-sample topic must
 sample from 0 to its last (``bag_reader.recorded_samples``), all topics must end within three
 samples,
 the ``~/stop`` response must report success and ``metadata.yaml``
-``emps_recorder.complete: true``. Run two at once for load. With ``--pause-recorder`` a lost
-``plant_state`` that the bag counts is reported but accepted (README, Known limitations: a
-latched keep-last-1 topic cannot be repaired for a reader stopped that long); every per-sample
-topic must still be complete.
+``emps_recorder.complete: true``. Run two at once for load. With ``--pause-recorder`` the same
+holds for a recorder SIGSTOPped mid-run: the loop waits for it (the latched ``plant_state``
+too, whose writer keeps one state).
 """
 
 from __future__ import annotations
@@ -35,7 +34,6 @@ RUN_TIME = (0.2, 1.5)    # s of loop before the stop, drawn per cycle
 STOP_WAIT = 15.0         # s for a service to answer (~/stop drains, up to drain_timeout)
 MATCH_MARGIN = 1.0       # s after the recorder found its topics until the plant starts
 PERIOD_NS = 1_000_000    # config/plant.yaml sample_period
-STATE_TOPIC = "/plant_state"
 PER_SAMPLE = ("/measurement", "/ground_truth", "/clock", "/reference", "/command",
               "/controller_state")
 
@@ -113,17 +111,7 @@ def cycle(env: dict, client: Caller, out: pathlib.Path, order: str,
     custom = bag_reader.read_metadata(bag_dir).get("custom_data") or {}
     counts = json.loads(custom.get("emps_recorder.topics", "{}"))
     if custom.get("emps_recorder.complete") != "true":
-        lossy = {topic for topic, count in counts.items() if count.get("lost")}
-        drained = all(count.get("drained") for count in counts.values())
-        if pause and drained and lossy == {STATE_TOPIC}:
-            # README, Known limitations: a latched keep-last-1 state topic cannot be repaired
-            # for a reader stopped longer than its period; the loss is counted, as it must be,
-            # and it is all ~/stop reported.
-            print(f"[record_stress] {out.name}: {counts[STATE_TOPIC]['lost']} plant_state(s) "
-                  f"lost while the recorder was stopped, counted in the bag", flush=True)
-            success = True
-        else:
-            problems.append(f"metadata: {custom}")
+        problems.append(f"metadata: {custom}")
     if not success:
         problems.insert(0, f"~/stop: {message}")
     samples = bag_reader.recorded_samples(bag_dir, PERIOD_NS, PER_SAMPLE)

@@ -7,14 +7,17 @@ scripted sequence numbers (no middleware): written plus reported lost must be wh
 
 from __future__ import annotations
 
+import json
 import os
 import pathlib
+import signal
 import subprocess
 import sys
 import time
 
 import pytest
 
+from emps_control import bag_reader, launching
 from emps_control.bag_reader import read_bag
 from emps_control.recording import TopicTally, skipped
 
@@ -29,9 +32,8 @@ def test_lockstep_runs_are_recorded_without_a_gap(ros_domain_id, order, pause):
 
     With ``pause`` the recorder is SIGSTOPped for 3 s mid-run, > 1000 samples of the loop:
     without the plant's wait for acknowledgements every 500 samples its writers overwrite
-    ~750-1500 samples the recorder never got (seen with the wait disabled). A ``plant_state``
-    lost meanwhile must be counted in the bag, not be missing silently (its writer keeps one:
-    README, Known limitations).
+    ~750-1500 samples the recorder never got (seen with the wait disabled). No ``plant_state``
+    is lost either: the plant defers it while the recorder lacks the last one.
     """
     result = subprocess.run(
         [sys.executable, str(ROOT / "benchmarks" / "record_stress.py"), "--cycles", "2",
@@ -39,6 +41,49 @@ def test_lockstep_runs_are_recorded_without_a_gap(ros_domain_id, order, pause):
         capture_output=True, text=True, timeout=300, env=dict(os.environ))
     assert result.returncode == 0, result.stdout + result.stderr[-3000:]
     assert "2 cycles" in result.stdout and "0 incomplete" in result.stdout
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+def test_a_stopped_recorder_loses_no_plant_state(nodes, ros_node, spin_until, tmp_path):
+    """In lockstep the latched plant_state waits for a SIGSTOPped recorder: no state lost.
+
+    Its writer keeps one state (a late joiner must not get old run ids). An idle lockstep plant
+    publishes one every 0.5 s; while the recorder is stopped, a flood on another of its topics
+    fills its socket, so the states sent meanwhile are dropped and must be repaired from the
+    writer's history: ~5 were lost (counted) until the plant deferred a periodic state while
+    a reliable reader lacked the last one.
+    """
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import JointState
+    from std_srvs.srv import Trigger
+
+    bag_dir = tmp_path / "bag"
+    recorder = nodes.start("recorder", launching.ros_args(params={
+        "topics": ["plant_state", "flood"], "output_dir": str(bag_dir)}), name="recorder")
+    plant = nodes.start("plant_sim", launching.ros_args(params={"autostart": False}),
+                        name="plant_sim")
+    flood = ros_node.create_publisher(JointState, "flood",
+                                      QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE))
+    assert plant.wait_for_log(r"\]: ready", 60.0), nodes.logs()
+    assert recorder.wait_for_log("all topics found", 60.0), nodes.logs()
+    time.sleep(1.0)
+    recorder.send_signal(signal.SIGSTOP)
+    big = JointState(position=[0.0] * 4000)
+    end = time.monotonic() + 3.0
+    while time.monotonic() < end:
+        flood.publish(big)
+        time.sleep(0.002)
+    recorder.send_signal(signal.SIGCONT)
+    time.sleep(1.5)
+    client = ros_node.create_client(Trigger, "/recorder/stop")
+    assert client.wait_for_service(20.0)
+    future = client.call_async(Trigger.Request())
+    assert spin_until(ros_node, future.done, 30.0), nodes.logs()
+    counts = json.loads(bag_reader.read_metadata(bag_dir)["custom_data"]["emps_recorder.topics"])
+    assert counts["/flood"]["lost"] > 0, counts     # the flood did fill the recorder's socket
+    assert counts["/plant_state"]["lost"] == 0, counts
+    assert counts["/plant_state"]["messages"] >= 4, counts      # before and after the stop
 
 
 class _ScriptedSubscription:

@@ -12,6 +12,7 @@ import time
 
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.clock import Clock, ClockType
+from rclpy.duration import Duration
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
@@ -200,10 +201,10 @@ class PlantSimNode(ManagedNode):
         if decision.step:
             self._advance()
 
-    def _pace_on_readers(self) -> None:
+    def _pace_on_readers(self, writers=None) -> None:
         """Wait until every reliable reader has all we sent (see doc/nodes/plant_sim.md)."""
-        for line in unacknowledged(self._writers, self.loop.lockstep_timeout, self.context,
-                                   self.sim.samples):
+        for line in unacknowledged(self._writers if writers is None else writers,
+                                   self.loop.lockstep_timeout, self.context, self._position()[0]):
             self.get_logger().warning(line, throttle_duration_sec=5.0)
 
     @quiet_on_shutdown
@@ -259,9 +260,19 @@ class PlantSimNode(ManagedNode):
     def _on_state_timer(self) -> None:
         if self.sim is not None:
             self.loop.measure_rate(self.sim.samples, time.monotonic_ns())
-            self._publish_state()
+            # Lockstep: a reader that has not got the last state yet (a stopped recorder)
+            # defers the periodic one; nothing is lost, the loop does not wait.
+            if self.loop.mode != LOCKSTEP or self._pub_state.wait_for_all_acked(Duration()):
+                self._publish_state()
 
     def _publish_state(self) -> None:
+        """Publish the state; in lockstep only once every reliable reader has the last one.
+
+        Its writer keeps one state (latched: a late joiner must not get old run ids), so
+        without the wait a reader stopped for longer than the state period lost states.
+        """
+        if self.loop.mode == LOCKSTEP:
+            self._pace_on_readers([self._pub_state])
         readers = {readers_key(p.topic_name): p.get_subscription_count() for p in self._writers}
         self._pub_state.publish(state_msg(self.get_fully_qualified_name(), self.loop, self.sim,
                                           readers))
