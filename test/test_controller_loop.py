@@ -332,13 +332,37 @@ def test_a_reference_announcing_a_jump_is_refused(setup, announced):
     assert "more than it can move in one sample" in spoofed.rejected[0]
 
 
+@pytest.mark.parametrize("announced", [(0.02, 0.01, 0.0), (0.02, 1e-3, 0.0)])
+def test_a_reference_announcing_a_velocity_its_accelerations_cannot_give_is_refused(setup,
+                                                                                   announced):
+    """Carriage at rest at 20 mm: a copy announcing a velocity with no acceleration is refused.
+
+    Taken, the generator's next reference (at rest) no longer went on from it and was
+    substituted with the announced point for one sample: +10 V at 0.01 m/s.
+    """
+    loop, twin = loop_of(setup), controller(setup)
+    twin.resync(0.0, 0.02)
+    for k in range(500, 520):
+        ref(loop, k, 0.02)
+        meas(loop, k, position=0.02)
+        twin.step(0.0, 0.02, rest(0.02))
+    ref(loop, 520, 0.02)
+    spoofed = ref(loop, 520, 0.02, following=announced)  # a copy after the real one
+    assert meas(loop, 520, position=0.02).command == twin.step(0.0, 0.02, rest(0.02)).u_servo
+    ref(loop, 521, 0.02)
+    out = meas(loop, 521, position=0.02)
+    assert out.command == twin.step(0.0, 0.02, rest(0.02)).u_servo
+    assert abs(out.command) < 0.01 and out.rejected == []
+    assert "does not follow from the accelerations" in spoofed.rejected[0]
+
+
 def test_a_rejected_reference_does_not_replace_a_valid_one(setup):
     """A bad copy of a sample's reference after the real one leaves the real one."""
     loop, twin = loop_of(setup), controller(setup)
     ref(loop, 0)
     meas(loop, 0)
     twin.step(0.0, 0.0, rest())
-    ref(loop, 1, following=(0.0, 0.0, 0.5))              # starts to move: jerk 500 m/s^3
+    ref(loop, 1, following=(0.0, 2.5e-4, 0.5))           # starts to move: jerk 500 m/s^3
     ref(loop, 1, dt_ns=1)                                # a spoofed copy after the real one
     expected = twin.step(0.0, 0.0, ReferenceSample(0.0, 0.0, 0.0, 0.5 / 1e-3)).u_servo
     assert abs(expected) > 1.0                           # not the substitute's (at rest)
@@ -348,7 +372,7 @@ def test_a_rejected_reference_does_not_replace_a_valid_one(setup):
 def test_a_moving_reference_goes_on_only_from_what_the_one_before_announced(setup):
     """Continuity is checked again at the step: a reference kept early may not fit."""
     loop, twin = loop_of(setup), controller(setup)
-    moving = (0.0, 0.01, 1.0)
+    moving = (0.0, 5e-4, 1.0)
     ref(loop, 0, 0.0, 0.0, 0.0, following=moving)
     ref(loop, 1, 0.0, 0.0, 0.0)        # arrives early; sample 0 then announces ``moving``
     meas(loop, 0)

@@ -164,8 +164,11 @@ def reference(points=((0.02, 0.0, 0.0), (0.02, 0.0, 0.0)), dt_ns=TS, names=("car
     (reference(dt_ns=1), None, "1 ns apart, not the sample period"),
     (reference(dt_ns=2 * TS), None, "2000000 ns apart"),
     (reference(((0.0, 0.0, 0.0), (0.0, 0.0, 90.0)), dt_ns=TS), None, "jerk 90000.0"),
-    (reference(((0.0, 0.0, 0.0), (0.0, 0.0, 1.0))), None, ""),                   # 1000 m/s^3
-    (reference(((0.0, 0.0, 0.0), (0.0, 0.0, 1.01))), None, "jerk"),
+    (reference(((0.0, 0.0, 0.0), (0.0, 5e-4, 1.0))), None, ""),                  # 1000 m/s^3
+    (reference(((0.0, 0.0, 0.0), (0.0, 5.05e-4, 1.01))), None, "jerk"),
+    (reference(((0.02, 0.0, 0.0), (0.02, 0.01, 0.0))), None, "does not follow"),
+    (reference(((0.0, 0.0, 0.0), (0.0, 0.0, 1.0))), None, "does not follow"),
+    (reference(((0.0, 0.1, 0.0), (1e-4, 0.1 + 2.5e-4, 0.0))), None, ""),  # a jerk kink
     (reference(((0.0, 0.0, 0.0),)), None, "need two points"),
     (reference(names=("x",)), None, "lack 'carriage'"),
     (reference(((0.9, 0.0, 0.0), (0.9, 0.0, 0.0))), None, "position 0.9 m beyond"),

@@ -111,11 +111,19 @@ def reference_values(names, points, period_ns: int, limits: dict,
     # The second point is what the next reference must go on from: not further from the first
     # than a jerk within the limit takes it in one sample (at rest: 1.7e-7 m, under a count).
     ts = period_ns * 1e-9
-    (p0, v0, a0), (p1, _, _) = pva
+    (p0, v0, a0), (p1, v1, a1) = pva
     reach = ts * (abs(v0) + ts * (abs(a0) / 2 + ts * limits["limits.max_jerk"] / 6))
     if abs(p1 - p0) > reach:
         return None, (f"second point {p1!r} m is {abs(p1 - p0)!r} m from the first, more than "
                       f"it can move in one sample ({reach:.3g} m)")
+    # Its velocity is the integral of an acceleration going from a0 to a1 with a jerk within
+    # the limit: the trapezoid rule is off by at most max_jerk Ts^2 / 4 (2.5e-4 m/s; reached by
+    # a jerk reversing mid-sample), to rounding.
+    slack = (1 + CONTINUITY_TOLERANCE) * ts * ts * limits["limits.max_jerk"] / 4
+    if abs(v1 - v0 - ts * (a0 + a1) / 2) > slack:
+        return None, (f"second point's velocity {v1!r} m/s does not follow from the "
+                      f"accelerations {a0!r}, {a1!r} m/s^2 and the first's {v0!r} m/s "
+                      f"(within {slack:.3g} m/s)")
     if announced is not None:
         problem = continuity_problem(pva[0], announced)
         if problem:
