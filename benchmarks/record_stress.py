@@ -9,8 +9,8 @@ sample from 0 to its last (``bag_reader.recorded_samples``), all topics must end
 samples,
 the ``~/stop`` response must report success and ``metadata.yaml``
 ``emps_recorder.complete: true``. Run two at once for load. With ``--pause-recorder`` the same
-holds for a recorder SIGSTOPped mid-run: the loop waits for it (the latched ``plant_state``
-too, whose writer keeps one state).
+holds for a recorder SIGSTOPped mid-run: the loop waits for it, and the plant defers its
+latched ``plant_state`` (whose writer keeps one state).
 """
 
 from __future__ import annotations

@@ -34,6 +34,7 @@ from emps_plant_sim.simulator import PlantSimulator
 NODE_NAME = "plant_sim"
 SCHEMA = node_schema(NODE_NAME)
 STATE_PERIOD = 0.5      # s wall time between plant_state messages
+STATE_DEFERRALS = 20    # lockstep: periods a state waits for a reader's acknowledgement at most
 AUTOSTART_POLL = 0.05   # s wall time between checks whether the loop is closed
 
 
@@ -52,6 +53,7 @@ class PlantSimNode(ManagedNode):
             raise NodeStartError(str(exc)) from None
         self._stall_guard = StallGuard(float(settings["stall_timeout"]))
         self.sim = self._loop_timer = self._autostart_timer = None
+        self._state_deferrals = 0
         self._active = False
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.add_post_set_parameters_callback(self._on_parameters_set)
@@ -201,10 +203,10 @@ class PlantSimNode(ManagedNode):
         if decision.step:
             self._advance()
 
-    def _pace_on_readers(self, writers=None) -> None:
+    def _pace_on_readers(self) -> None:
         """Wait until every reliable reader has all we sent (see doc/nodes/plant_sim.md)."""
-        for line in unacknowledged(self._writers if writers is None else writers,
-                                   self.loop.lockstep_timeout, self.context, self._position()[0]):
+        for line in unacknowledged(self._writers, self.loop.lockstep_timeout, self.context,
+                                   self.sim.samples):
             self.get_logger().warning(line, throttle_duration_sec=5.0)
 
     @quiet_on_shutdown
@@ -260,19 +262,29 @@ class PlantSimNode(ManagedNode):
     def _on_state_timer(self) -> None:
         if self.sim is not None:
             self.loop.measure_rate(self.sim.samples, time.monotonic_ns())
-            # Lockstep: a reader that has not got the last state yet (a stopped recorder)
-            # defers the periodic one; nothing is lost, the loop does not wait.
-            if self.loop.mode != LOCKSTEP or self._pub_state.wait_for_all_acked(Duration()):
-                self._publish_state()
+            if self._defer_state():
+                return
+            if self._state_deferrals >= STATE_DEFERRALS:
+                self.get_logger().warning(
+                    f"a reader of plant_state has not acknowledged a state for "
+                    f"{STATE_DEFERRALS * STATE_PERIOD:g} s: publishing, it may lose one")
+            self._publish_state()
+
+    def _defer_state(self) -> bool:
+        """Lockstep: whether to skip this period's state (a reader lacks the last one).
+
+        Its writer keeps one state (latched: a late joiner must not get old run ids), so a
+        state published meanwhile would overwrite the one a stopped recorder has not got. Not
+        a wait: a stopped reader must not hold up the executor (services, the watchdog).
+        """
+        if (self.loop.mode != LOCKSTEP or self._state_deferrals >= STATE_DEFERRALS
+                or self._pub_state.wait_for_all_acked(Duration())):
+            return False
+        self._state_deferrals += 1
+        return True
 
     def _publish_state(self) -> None:
-        """Publish the state; in lockstep only once every reliable reader has the last one.
-
-        Its writer keeps one state (latched: a late joiner must not get old run ids), so
-        without the wait a reader stopped for longer than the state period lost states.
-        """
-        if self.loop.mode == LOCKSTEP:
-            self._pace_on_readers([self._pub_state])
+        self._state_deferrals = 0
         readers = {readers_key(p.topic_name): p.get_subscription_count() for p in self._writers}
         self._pub_state.publish(state_msg(self.get_fully_qualified_name(), self.loop, self.sim,
                                           readers))
