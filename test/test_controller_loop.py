@@ -73,6 +73,17 @@ def run_at_rest(loop, samples, position=0.0):
     return outs
 
 
+def at_rest_at_20mm(setup, until=520):
+    """Return a loop joined at rest at 20 mm at sample 500, stepped to ``until`` - 1; its twin."""
+    loop, twin = loop_of(setup), controller(setup)
+    twin.resync(0.0, 0.02)
+    for k in range(500, until):
+        ref(loop, k, 0.02)
+        meas(loop, k, position=0.02)
+        twin.step(0.0, 0.02, rest(0.02))
+    return loop, twin
+
+
 def started(setup, position=0.001, limits=LIMITS):
     """Return a loop and its twin core, each having stepped sample 0 towards ``position``."""
     loop, twin = loop_of(setup), controller(setup)
@@ -273,12 +284,7 @@ def test_references_of_past_stepped_and_far_future_samples(setup):
 ])
 def test_a_bad_reference_is_replaced_by_the_held_one(setup, fault, reason):
     """Carriage at rest at 20 mm: a bad reference gives exactly the command of the held one."""
-    loop, twin = loop_of(setup), controller(setup)
-    twin.resync(0.0, 0.02)                               # the loop joins at sample 500
-    for k in range(500, 520):
-        ref(loop, k, 0.02)
-        meas(loop, k, position=0.02)
-        twin.step(0.0, 0.02, rest(0.02))
+    loop, twin = at_rest_at_20mm(setup)
     out = ref(loop, 520, **{"p": 0.02, **fault})
     assert out.rejected and reason in out.rejected[0]
     out = meas(loop, 520, position=0.02)
@@ -309,19 +315,21 @@ def test_a_bad_first_reference_holds_the_carriage_where_it_is_measured(setup, ho
     assert abs(out.command) < 0.01
 
 
-@pytest.mark.parametrize("announced", [(0.0, 0.0, 0.0), (0.0, 1e-9, 0.0)])
-def test_a_reference_announcing_a_jump_is_refused(setup, announced):
-    """Carriage at rest at 20 mm: a copy going on from it but announcing 0 mm is refused.
+@pytest.mark.parametrize("announced, reason", [
+    ((0.0, 0.0, 0.0), "more than it can move in one sample"),
+    ((0.0, 1e-9, 0.0), "more than it can move in one sample"),
+    ((0.02, 0.01, 0.0), "does not follow from the accelerations"),
+    ((0.02, 1e-3, 0.0), "does not follow from the accelerations"),
+])
+def test_a_reference_announcing_what_one_sample_cannot_reach_is_refused(setup, announced,
+                                                                       reason):
+    """Carriage at rest at 20 mm: a copy going on from it but announcing a jump is refused.
 
     Taken, the generator's next reference no longer went on from it and was substituted with
-    the announced point: the carriage was driven to 0 (and, at rest there, held at 0 for good).
+    the announced point: announcing 0 mm, the carriage was driven to 0 (and, at rest there,
+    held at 0 for good); announcing 0.01 m/s with no acceleration, +10 V for one sample.
     """
-    loop, twin = loop_of(setup), controller(setup)
-    twin.resync(0.0, 0.02)
-    for k in range(500, 520):
-        ref(loop, k, 0.02)
-        meas(loop, k, position=0.02)
-        twin.step(0.0, 0.02, rest(0.02))
+    loop, twin = at_rest_at_20mm(setup)
     ref(loop, 520, 0.02)
     spoofed = ref(loop, 520, 0.02, following=announced)  # a copy after the real one
     assert meas(loop, 520, position=0.02).command == twin.step(0.0, 0.02, rest(0.02)).u_servo
@@ -329,31 +337,7 @@ def test_a_reference_announcing_a_jump_is_refused(setup, announced):
     out = meas(loop, 521, position=0.02)
     assert out.command == twin.step(0.0, 0.02, rest(0.02)).u_servo
     assert abs(out.command) < 0.01 and out.rejected == []
-    assert "more than it can move in one sample" in spoofed.rejected[0]
-
-
-@pytest.mark.parametrize("announced", [(0.02, 0.01, 0.0), (0.02, 1e-3, 0.0)])
-def test_a_reference_announcing_a_velocity_its_accelerations_cannot_give_is_refused(setup,
-                                                                                   announced):
-    """Carriage at rest at 20 mm: a copy announcing a velocity with no acceleration is refused.
-
-    Taken, the generator's next reference (at rest) no longer went on from it and was
-    substituted with the announced point for one sample: +10 V at 0.01 m/s.
-    """
-    loop, twin = loop_of(setup), controller(setup)
-    twin.resync(0.0, 0.02)
-    for k in range(500, 520):
-        ref(loop, k, 0.02)
-        meas(loop, k, position=0.02)
-        twin.step(0.0, 0.02, rest(0.02))
-    ref(loop, 520, 0.02)
-    spoofed = ref(loop, 520, 0.02, following=announced)  # a copy after the real one
-    assert meas(loop, 520, position=0.02).command == twin.step(0.0, 0.02, rest(0.02)).u_servo
-    ref(loop, 521, 0.02)
-    out = meas(loop, 521, position=0.02)
-    assert out.command == twin.step(0.0, 0.02, rest(0.02)).u_servo
-    assert abs(out.command) < 0.01 and out.rejected == []
-    assert "does not follow from the accelerations" in spoofed.rejected[0]
+    assert reason in spoofed.rejected[0]
 
 
 def test_a_rejected_reference_does_not_replace_a_valid_one(setup):
@@ -402,12 +386,7 @@ def test_a_reference_after_a_lost_sample_still_goes_on_from_the_one_before(setup
     The lost sample's reference (the generator's answer to the sample before) announces the
     next one; it was not used, so nothing was checked, and the spoofed reference was taken.
     """
-    loop, twin = loop_of(setup), controller(setup)
-    twin.resync(0.0, 0.02)
-    for k in range(500, 520):
-        ref(loop, k, 0.02)
-        meas(loop, k, position=0.02)
-        twin.step(0.0, 0.02, rest(0.02))
+    loop, twin = at_rest_at_20mm(setup)
     ref(loop, 520, 0.02)                                 # the answer to 519; 520 is lost
     ref(loop, 521, 0.02)                                 # the answer to 521
     ref(loop, 521, 0.0)                                  # a spoofed copy after it
@@ -426,12 +405,7 @@ def test_a_spoofed_reference_for_lost_samples_does_not_end_the_chain(setup):
     did not go on from 519's and so ended the chain, and the spoof for 521 was used as it came:
     -10 V. Refused as it would be at a step, the substitute at rest goes on.
     """
-    loop, twin = loop_of(setup), controller(setup)
-    twin.resync(0.0, 0.02)
-    for k in range(500, 519):
-        ref(loop, k, 0.02)
-        meas(loop, k, position=0.02)
-        twin.step(0.0, 0.02, rest(0.02))
+    loop, twin = at_rest_at_20mm(setup, 519)
     for k in (520, 521):
         ref(loop, k, 0.0)                                # spoofed, before anything checks them
     ref(loop, 519, 0.02)                                 # the answer to 518
