@@ -16,7 +16,6 @@
   Applied by emps_control.launching.ros_env (tests, demo, benchmarks); for `ros2 run`:
       export FASTRTPS_DEFAULT_PROFILES_FILE=$(ros2 pkg prefix emps_control)/share/emps_control/config/fastdds_udp.xml
       export ROS_AUTOMATIC_DISCOVERY_RANGE=SYSTEM_DEFAULT
-      export RMW_FASTRTPS_PUBLICATION_MODE=AUTO   # the publish modes below (else all synchronous)
 -->
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <transport_descriptors>
@@ -59,26 +58,5 @@
         <nanosec>20000000</nanosec>
       </heartbeatPeriod>
     </times>
-  </data_writer>
-  <!-- The per-sample diagnostics, sent only while someone (the recorder) subscribes, go out
-       from Fast DDS's asynchronous thread instead of the loop's own (rmw_fastrtps picks a
-       writer profile by the topic's name; RMW_FASTRTPS_PUBLICATION_MODE=AUTO makes it use
-       the publish mode given here). Measured 2026-12-25, realtime 1 kHz at normal priority with
-       the recorder, 8 pairs of 15-20 s windows taken in turn: deadline misses lower in 8 of 8,
-       median 16.0 % -> 10.0 %; then with this file, on a noisier machine (21-45 % misses),
-       lower in 2 of 3 pairs. A help, not a cure (goal: +1 point). Not for the loop topics: all writers asynchronous gave 25-27 %
-       misses without a recorder, against 0.6-3 % synchronous. A drive in a namespace
-       (/axis2/ground_truth) does not match these names and sends them synchronously. -->
-  <data_writer profile_name="/ground_truth">
-    <times><heartbeatPeriod><sec>0</sec><nanosec>20000000</nanosec></heartbeatPeriod></times>
-    <publishMode><kind>ASYNCHRONOUS</kind></publishMode>
-  </data_writer>
-  <data_writer profile_name="/clock">
-    <times><heartbeatPeriod><sec>0</sec><nanosec>20000000</nanosec></heartbeatPeriod></times>
-    <publishMode><kind>ASYNCHRONOUS</kind></publishMode>
-  </data_writer>
-  <data_writer profile_name="/controller_state">
-    <times><heartbeatPeriod><sec>0</sec><nanosec>20000000</nanosec></heartbeatPeriod></times>
-    <publishMode><kind>ASYNCHRONOUS</kind></publishMode>
   </data_writer>
 </profiles>

@@ -101,8 +101,6 @@ def ros_env(domain_id: int | None = None, base: Mapping[str, str] | None = None)
     env.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", profile)
     ours = env["FASTRTPS_DEFAULT_PROFILES_FILE"] == profile
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "SYSTEM_DEFAULT" if ours else "LOCALHOST"
-    if ours:    # the profile's per-topic publish modes (diagnostics off the loop's thread)
-        env["RMW_FASTRTPS_PUBLICATION_MODE"] = "AUTO"
     env["PYTHONUNBUFFERED"] = "1"
     env.setdefault("RCUTILS_COLORIZED_OUTPUT", "0")
     return env
