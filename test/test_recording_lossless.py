@@ -43,7 +43,8 @@ def test_lockstep_runs_are_recorded_without_a_gap(ros_domain_id, order, pause):
     assert "2 cycles" in result.stdout and "0 incomplete" in result.stdout
 
 
-def _stopped_recorder(nodes, ros_node, bag_dir, plant_params=None, while_stopped=None):
+def _stopped_recorder(nodes, ros_node, spin_until, bag_dir, plant_params=None,
+                      while_stopped=None):
     """Run an idle lockstep plant and a recorder of plant_state and flood; stop it 3 s, flooded.
 
     The flood (another of the recorder's topics) fills its socket, so what the plant sends
@@ -72,35 +73,31 @@ def _stopped_recorder(nodes, ros_node, bag_dir, plant_params=None, while_stopped
         while_stopped()
     recorder.send_signal(signal.SIGCONT)
     time.sleep(1.5)
-    assert _trigger(ros_node, "/recorder/stop").done(), nodes.logs()
+    assert _trigger(spin_until, ros_node, "/recorder/stop").done(), nodes.logs()
     return json.loads(bag_reader.read_metadata(bag_dir)["custom_data"]["emps_recorder.topics"])
 
 
-def _trigger(ros_node, service, timeout=30.0):
+def _trigger(spin_until, ros_node, service, timeout=30.0):
     """Call a Trigger ``service``; return its future (done unless ``timeout`` s passed)."""
-    from rclpy.executors import SingleThreadedExecutor
     from std_srvs.srv import Trigger
 
     client = ros_node.create_client(Trigger, service)
     assert client.wait_for_service(20.0), service
     future = client.call_async(Trigger.Request())
-    executor = SingleThreadedExecutor(context=ros_node.context)
-    executor.add_node(ros_node)
-    executor.spin_until_future_complete(future, timeout_sec=timeout)
-    executor.remove_node(ros_node)
+    spin_until(ros_node, future.done, timeout)
     return future
 
 
 @pytest.mark.ros
 @pytest.mark.slow
-def test_a_stopped_recorder_loses_no_plant_state(nodes, ros_node, tmp_path):
+def test_a_stopped_recorder_loses_no_plant_state(nodes, ros_node, spin_until, tmp_path):
     """In lockstep the latched plant_state is deferred for a SIGSTOPped recorder: none lost.
 
     Its writer keeps one state (a late joiner must not get old run ids). An idle lockstep plant
     publishes one every 0.5 s: ~5 were lost (counted, bag incomplete) until the plant deferred
     a periodic state while a reliable reader lacked the last one.
     """
-    counts = _stopped_recorder(nodes, ros_node, tmp_path / "bag")
+    counts = _stopped_recorder(nodes, ros_node, spin_until, tmp_path / "bag")
     assert counts["/flood"]["lost"] > 0, counts     # the flood did fill the recorder's socket
     assert counts["/plant_state"]["lost"] == 0, counts
     assert counts["/plant_state"]["messages"] >= 4, counts      # before and after the stop
@@ -109,7 +106,7 @@ def test_a_stopped_recorder_loses_no_plant_state(nodes, ros_node, tmp_path):
 @pytest.mark.ros
 @pytest.mark.slow
 def test_a_stopped_plant_state_reader_does_not_hold_up_the_plant_services(nodes, ros_node,
-                                                                         tmp_path):
+                                                                         spin_until, tmp_path):
     """A reset while the recorder is stopped is answered at once, not after lockstep_timeout.
 
     A plant that waited for the readers' acknowledgement before an event's state blocked its
@@ -119,10 +116,11 @@ def test_a_stopped_plant_state_reader_does_not_hold_up_the_plant_services(nodes,
 
     def reset():
         started = time.monotonic()
-        future = _trigger(ros_node, "/plant_sim/reset", timeout=20.0)
+        future = _trigger(spin_until, ros_node, "/plant_sim/reset", timeout=20.0)
         answered.append((future.done(), time.monotonic() - started))
 
-    _stopped_recorder(nodes, ros_node, tmp_path / "bag", {"lockstep_timeout": 30.0}, reset)
+    _stopped_recorder(nodes, ros_node, spin_until, tmp_path / "bag", {"lockstep_timeout": 30.0},
+                      reset)
     assert answered[0][0] and answered[0][1] < 10.0, answered
 
 

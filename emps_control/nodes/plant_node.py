@@ -262,13 +262,8 @@ class PlantSimNode(ManagedNode):
     def _on_state_timer(self) -> None:
         if self.sim is not None:
             self.loop.measure_rate(self.sim.samples, time.monotonic_ns())
-            if self._defer_state():
-                return
-            if self._state_deferrals >= STATE_DEFERRALS:
-                self.get_logger().warning(
-                    f"a reader of plant_state has not acknowledged a state for "
-                    f"{STATE_DEFERRALS * STATE_PERIOD:g} s: publishing, it may lose one")
-            self._publish_state()
+            if not self._defer_state():
+                self._publish_state()
 
     def _defer_state(self) -> bool:
         """Lockstep: whether to skip this period's state (a reader lacks the last one).
@@ -277,11 +272,15 @@ class PlantSimNode(ManagedNode):
         state published meanwhile would overwrite the one a stopped recorder has not got. Not
         a wait: a stopped reader must not hold up the executor (services, the watchdog).
         """
-        if (self.loop.mode != LOCKSTEP or self._state_deferrals >= STATE_DEFERRALS
-                or self._pub_state.wait_for_all_acked(Duration())):
+        if self.loop.mode != LOCKSTEP or self._pub_state.wait_for_all_acked(Duration()):
             return False
-        self._state_deferrals += 1
-        return True
+        if self._state_deferrals < STATE_DEFERRALS:
+            self._state_deferrals += 1
+            return True
+        self.get_logger().warning(f"a reader of plant_state has not acknowledged a state for "
+                                  f"{STATE_DEFERRALS * STATE_PERIOD:g} s: publishing, it may "
+                                  "lose one")
+        return False
 
     def _publish_state(self) -> None:
         self._state_deferrals = 0
